@@ -1,0 +1,45 @@
+# sb3_raif: `make demo` runs the main job end to end, `make test` the test suite.
+# Both create .venv when it is missing and install the package with the pinned versions of
+# constraints.txt (which also keeps pip on the CPU build of torch).
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+
+.PHONY: install test test-slow lint format demo bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip setuptools wheel
+
+$(STAMP): $(BIN)/python setup.py constraints.txt
+	$(BIN)/pip install -c constraints.txt -e '.[all,test]'
+	touch $(STAMP)
+
+install: $(STAMP)
+
+test: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -m "not slow" -n 2 --dist loadfile -q
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(STAMP)
+	$(BIN)/ruff check --fix .
+	$(BIN)/ruff format .
+
+demo: $(STAMP)
+	$(BIN)/python -m sb3_raif.envs.showcase --out demo_output/env_contact_sheet.png
+	OMP_NUM_THREADS=1 $(BIN)/python -m sb3_raif.envs.bench
+
+bench: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m sb3_raif.envs.bench --all
+
+clean:
+	rm -rf $(VENV) demo_output .pytest_cache .ruff_cache

@@ -1,0 +1,13 @@
+"""sb3_raif: R-AIF (robust active inference) for Stable-Baselines3.
+
+Importing the package registers its environments with gymnasium (``sb3_raif/...`` ids).
+"""
+
+import os
+
+from sb3_raif import envs
+
+with open(os.path.join(os.path.dirname(__file__), "version.txt")) as _file:
+    __version__ = _file.read().strip()
+
+__all__ = ["__version__", "envs"]

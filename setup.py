@@ -1,0 +1,48 @@
+import os
+
+from setuptools import find_packages, setup
+
+with open(os.path.join(os.path.dirname(__file__), "sb3_raif", "version.txt")) as file_handler:
+    __version__ = file_handler.read().strip()
+
+with open(os.path.join(os.path.dirname(__file__), "README.md"), encoding="utf-8") as file_handler:
+    long_description = file_handler.read()
+
+extras = {
+    "metaworld": ["metaworld>=3.1.1"],
+    "robosuite": ["robosuite>=1.5.2", "h5py"],
+    "robotics": ["gymnasium-robotics>=1.4.2"],
+    "zoo": ["rl-zoo3>=2.9.2"],
+    "distributed": ["ray[tune]>=2.40"],
+    "data": ["minari>=0.5.0"],
+    "test": ["pytest>=8", "pytest-xdist", "hypothesis", "ruff", "pytest-timeout"],
+}
+extras["all"] = sorted({req for name, reqs in extras.items() if name != "test" for req in reqs})
+
+setup(
+    name="sb3-raif",
+    version=__version__,
+    description="R-AIF (robust active inference) for Stable-Baselines3: a pixel world-model agent "
+    "for sparse-reward, goal-varying robot tasks",
+    long_description=long_description,
+    long_description_content_type="text/markdown",
+    packages=find_packages(exclude=["tests", "tests.*", "benchmarks"]),
+    package_data={"sb3_raif": ["py.typed", "version.txt"]},
+    python_requires=">=3.10",
+    install_requires=[
+        "stable-baselines3>=2.9.2",
+        "gymnasium>=1.0",
+        "torch>=2.3",
+        "numpy>=1.24,<2",
+        "mujoco>=3.1",
+        "opencv-python-headless>=4.8",
+        "tqdm",
+        "rich",
+        "matplotlib",
+    ],
+    extras_require=extras,
+    entry_points={
+        "gymnasium.envs": ["sb3_raif = sb3_raif.envs.registration:register_envs"],
+    },
+    license="MIT",
+)
