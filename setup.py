@@ -39,6 +39,7 @@ setup(
         "tqdm",
         "rich",
         "matplotlib",
+        "tensorboard",
     ],
     extras_require=extras,
     entry_points={

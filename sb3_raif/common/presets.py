@@ -1,0 +1,290 @@
+"""Size presets and constants of the R-AIF agent (DESIGN section 3, paper appendix A-E).
+
+A :class:`Preset` holds every network size and every constant of the world model (eq. 3-4), the
+behaviour learning (eq. 6-10), the information-gain ensemble (eq. 12-13) and the optimisers. The
+named presets follow the reference configuration of the paper's authors (``configs.yaml`` of
+NACLab/robust-active-inference, "(ref)" below); DreamerV3's defaults fill the constants the ref
+does not change.
+
+============  =====  ========  =====  ========  ===========  =====  ======  ==
+preset        deter  stoch     cnn    mlp       heads / IG   actor  B x T   H
+============  =====  ========  =====  ========  ===========  =====  ======  ==
+debug         32     4 x 4     4      1 x 16    1 x 16       1x16   4 x 8   3
+tiny          128    32 x 32   16     2 x 64    2 x 32       3x256  16x64   8
+small         256    32 x 32   32     3 x 196   3 x 196      4x256  12x32   6
+medium        512    36 x 36   40     4 x 256   3 x 256      4x512  6 x 20  4
+large         1024   48 x 48   48     3 x 512   3 x 512      4x768  16x64   15
+============  =====  ========  =====  ========  ===========  =====  ======  ==
+
+``tiny`` (mountain car) and ``medium`` (Meta-World, robosuite) are the ref values of DESIGN's
+table; ``debug`` is for unit tests only; ``small`` sits between tiny and medium (its cnn/mlp/head
+widths are the ref's ``small`` block, its deter is halved so it stays below medium); ``large`` is
+our own choice, bigger than medium in every size (the ref's ``large`` block has deter 2048 and
+64 x 32 latents), with DreamerV3's default batch 16 x 64 and horizon 15. The ``rssm_units``
+(hidden width of the RSSM's input/output layers) follow the ref, which sets them equal to the head
+units through its ``.*\\.units`` override.
+
+Use :func:`get_preset` to fetch a preset with overrides, e.g.
+``get_preset("tiny", imagination_horizon=15)``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["PRESETS", "Preset", "get_preset"]
+
+
+@dataclass(frozen=True)
+class Preset:
+    """All sizes and constants of the R-AIF agent. Every field can be overridden.
+
+    Sizes:
+
+    :param deter: GRU (deterministic) state size D of the RSSM.
+    :param stoch: number S of categorical latent variables.
+    :param classes: number C of classes of each categorical.
+    :param rssm_units: hidden width of the RSSM's input (``img_in``) and output (``img_out``,
+        ``obs_out``) layers.
+    :param rssm_initial: ``"learned"`` (DreamerV3: ``deter = tanh(w)`` with a learned ``w``,
+        ``stoch`` = mode of its prior) or ``"zeros"``.
+    :param cnn_depth: channels of the first conv stage (doubling every stage).
+    :param cnn_min_res: spatial size at which the conv encoder stops halving (4 in DreamerV3).
+    :param mlp_layers: hidden layers of the vector encoder and decoder.
+    :param mlp_units: width of the vector encoder and decoder.
+    :param head_layers: hidden layers of the reward, continue and critic heads.
+    :param head_units: width of the reward, continue and critic heads.
+    :param actor_layers: hidden layers of the actor.
+    :param actor_units: width of the actor.
+    :param ig_layers: hidden layers of each information-gain ensemble member (appendix D).
+    :param ig_units: width of each information-gain ensemble member.
+    :param ig_members: number N of ensemble members (4).
+    :param norm_eps: LayerNorm epsilon (1e-3 as DreamerV3).
+
+    Batch and imagination:
+
+    :param batch_size: B sequences per update.
+    :param sequence_length: T rows per sequence.
+    :param imagination_horizon: H imagined steps from every posterior state.
+
+    World model (eq. 3-4):
+
+    :param unimix: uniform mix of the latent categoricals (1 %).
+    :param free_bits: KL free bits (1.0), applied to dyn and rep separately.
+    :param kl_dyn: scale of ``KL(sg(post) || prior)`` (0.5).
+    :param kl_rep: scale of ``KL(post || sg(prior))`` (0.1).
+    :param image_loss_scale: scale of the image MSE (summed over pixels, images in ``[-1, 1]``).
+    :param vector_loss_scale: scale of the symlog MSE of vector observations.
+    :param reward_loss_scale: scale of the reward two-hot NLL.
+    :param cont_loss_scale: scale of the continue BCE.
+    :param reward_bins: two-hot bins of the reward head and the critic (255).
+    :param bins_low: lowest bin, symlog space (-20).
+    :param bins_high: highest bin, symlog space (20).
+    :param action_clip: actions fed to the RSSM are scaled by ``sg(clip / max(clip, |a|))``
+        (DreamerV3; 0 disables).
+
+    Behaviour (eq. 6-10):
+
+    :param actor_min_std: lower std bound of the actor (0.1).
+    :param actor_max_std: upper std bound of the actor (1.0).
+    :param actor_entropy: eta, weight of the policy entropy ``H[pi]`` (3e-4).
+    :param state_entropy: zeta, weight of the world-model entropy ``H[p(s_t+1 | s_t, a_t)]`` (3e-4).
+    :param critic_ema: mix of the slow critic EMA per update (0.02).
+    :param critic_slow_reg: weight of the critic's regulariser towards the slow critic (1.0).
+    :param return_decay: decay of the PEMA return normaliser (0.99).
+    :param return_low: lower percentile of PEMA, as a fraction (0.05).
+    :param return_high: upper percentile of PEMA, as a fraction (0.95).
+    :param discount: gamma, ``1 - 1 / 333``.
+    :param return_lambda: lambda of the lambda-return (0.95).
+    :param actor_refresh: weight of the actor-refresh term (0.5).
+    :param contrast_scale: weight of the CRSPP contrastive term (1.0).
+    :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
+    :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
+    :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
+
+    Optimisers (Adam; used by the algorithm class):
+
+    :param model_lr: world model and CRSPP learning rate (1e-4).
+    :param model_eps: their Adam epsilon (1e-8).
+    :param model_clip: their gradient-norm clip (1000).
+    :param actor_lr: actor learning rate (3e-5).
+    :param actor_eps: actor Adam epsilon (1e-5).
+    :param actor_clip: actor gradient-norm clip (100).
+    :param critic_lr: critic learning rate (3e-5).
+    :param critic_eps: critic Adam epsilon (1e-5).
+    :param critic_clip: critic gradient-norm clip (100).
+    :param ig_lr: IG ensemble learning rate (1e-4).
+    :param ig_eps: IG ensemble Adam epsilon (1e-5).
+    :param ig_clip: IG ensemble gradient-norm clip (100).
+    :param train_ratio: replayed steps per env step (64).
+    """
+
+    # sizes
+    deter: int
+    stoch: int
+    classes: int
+    rssm_units: int
+    cnn_depth: int
+    mlp_layers: int
+    mlp_units: int
+    head_layers: int
+    head_units: int
+    actor_layers: int
+    actor_units: int
+    ig_layers: int
+    ig_units: int
+    batch_size: int
+    sequence_length: int
+    imagination_horizon: int
+    ig_members: int = 4
+    cnn_min_res: int = 4
+    rssm_initial: str = "learned"
+    norm_eps: float = 1e-3
+    # world model
+    unimix: float = 0.01
+    free_bits: float = 1.0
+    kl_dyn: float = 0.5
+    kl_rep: float = 0.1
+    image_loss_scale: float = 1.0
+    vector_loss_scale: float = 1.0
+    reward_loss_scale: float = 1.0
+    cont_loss_scale: float = 1.0
+    reward_bins: int = 255
+    bins_low: float = -20.0
+    bins_high: float = 20.0
+    action_clip: float = 1.0
+    # behaviour
+    actor_min_std: float = 0.1
+    actor_max_std: float = 1.0
+    actor_entropy: float = 3e-4
+    state_entropy: float = 3e-4
+    critic_ema: float = 0.02
+    critic_slow_reg: float = 1.0
+    return_decay: float = 0.99
+    return_low: float = 0.05
+    return_high: float = 0.95
+    discount: float = 1.0 - 1.0 / 333.0
+    return_lambda: float = 0.95
+    actor_refresh: float = 0.5
+    contrast_scale: float = 1.0
+    g_reward: float = 1.0
+    g_similarity: float = 1.0
+    g_info_gain: float = 1.0
+    # optimisers
+    model_lr: float = 1e-4
+    model_eps: float = 1e-8
+    model_clip: float = 1000.0
+    actor_lr: float = 3e-5
+    actor_eps: float = 1e-5
+    actor_clip: float = 100.0
+    critic_lr: float = 3e-5
+    critic_eps: float = 1e-5
+    critic_clip: float = 100.0
+    ig_lr: float = 1e-4
+    ig_eps: float = 1e-5
+    ig_clip: float = 100.0
+    train_ratio: float = 64.0
+    name: str = field(default="custom", compare=False)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "deter", "stoch", "classes", "rssm_units", "cnn_depth", "cnn_min_res", "mlp_units",
+            "head_units", "actor_units", "ig_units", "ig_members", "batch_size", "sequence_length",
+            "imagination_horizon", "reward_bins",
+        )  # fmt: skip
+        for key in positive:
+            if int(getattr(self, key)) < 1:
+                raise ValueError(f"Preset.{key} must be >= 1, got {getattr(self, key)}")
+        for key in ("mlp_layers", "head_layers", "actor_layers", "ig_layers"):
+            if int(getattr(self, key)) < 0:
+                raise ValueError(f"Preset.{key} must be >= 0, got {getattr(self, key)}")
+        if self.rssm_initial not in ("learned", "zeros"):
+            raise ValueError(f"Preset.rssm_initial must be 'learned' or 'zeros', got {self.rssm_initial!r}")
+        if not 0.0 < self.actor_min_std <= self.actor_max_std:
+            raise ValueError(
+                f"need 0 < actor_min_std <= actor_max_std, got {self.actor_min_std}, {self.actor_max_std}"
+            )
+        if not 0.0 <= self.unimix < 1.0:
+            raise ValueError(f"Preset.unimix must be in [0, 1), got {self.unimix}")
+        if not 0.0 < self.discount <= 1.0 or not 0.0 <= self.return_lambda <= 1.0:
+            raise ValueError(f"need 0 < discount <= 1 and 0 <= return_lambda <= 1, got {self}")
+
+    @property
+    def stoch_size(self) -> int:
+        """Flattened size ``stoch * classes`` of the one-hot latent."""
+        return self.stoch * self.classes
+
+    @property
+    def feat_size(self) -> int:
+        """Size of the model feature ``concat(deter, flat stoch)``."""
+        return self.deter + self.stoch * self.classes
+
+    def replace(self, **overrides: Any) -> Preset:
+        """Copy with some fields changed (see :func:`get_preset` for the checks)."""
+        return get_preset(self, **overrides)
+
+    def to_dict(self) -> dict[str, Any]:
+        """All fields as a plain dict (e.g. for logging or saving)."""
+        return dataclasses.asdict(self)
+
+
+PRESETS: dict[str, Preset] = {
+    "debug": Preset(
+        name="debug",
+        deter=32, stoch=4, classes=4, rssm_units=16, cnn_depth=4, mlp_layers=1, mlp_units=16,
+        head_layers=1, head_units=16, actor_layers=1, actor_units=16, ig_layers=1, ig_units=16,
+        batch_size=4, sequence_length=8, imagination_horizon=3,
+    ),
+    "tiny": Preset(
+        name="tiny",
+        deter=128, stoch=32, classes=32, rssm_units=32, cnn_depth=16, mlp_layers=2, mlp_units=64,
+        head_layers=2, head_units=32, actor_layers=3, actor_units=256, ig_layers=2, ig_units=32,
+        batch_size=16, sequence_length=64, imagination_horizon=8,
+    ),
+    "small": Preset(
+        name="small",
+        deter=256, stoch=32, classes=32, rssm_units=196, cnn_depth=32, mlp_layers=3, mlp_units=196,
+        head_layers=3, head_units=196, actor_layers=4, actor_units=256, ig_layers=3, ig_units=196,
+        batch_size=12, sequence_length=32, imagination_horizon=6,
+    ),
+    "medium": Preset(
+        name="medium",
+        deter=512, stoch=36, classes=36, rssm_units=256, cnn_depth=40, mlp_layers=4, mlp_units=256,
+        head_layers=3, head_units=256, actor_layers=4, actor_units=512, ig_layers=3, ig_units=256,
+        batch_size=6, sequence_length=20, imagination_horizon=4,
+    ),
+    "large": Preset(
+        name="large",
+        deter=1024, stoch=48, classes=48, rssm_units=512, cnn_depth=48, mlp_layers=3, mlp_units=512,
+        head_layers=3, head_units=512, actor_layers=4, actor_units=768, ig_layers=3, ig_units=512,
+        batch_size=16, sequence_length=64, imagination_horizon=15,
+    ),
+}  # fmt: skip
+
+
+def get_preset(name_or_preset: str | Preset, **overrides: Any) -> Preset:
+    """Fetch a named preset (or take a :class:`Preset`) and override some of its fields.
+
+    :param name_or_preset: one of :data:`PRESETS` (``debug``, ``tiny``, ``small``, ``medium``,
+        ``large``) or a :class:`Preset` instance.
+    :param overrides: field values to replace, e.g. ``deter=256``.
+    :return: a new frozen :class:`Preset` (the named presets are never modified).
+    :raises ValueError: for an unknown preset name or field name, or an invalid value.
+    """
+    if isinstance(name_or_preset, Preset):
+        base = name_or_preset
+    elif isinstance(name_or_preset, str):
+        if name_or_preset not in PRESETS:
+            raise ValueError(f"Unknown preset {name_or_preset!r}; valid presets: {', '.join(PRESETS)}")
+        base = PRESETS[name_or_preset]
+    else:
+        raise TypeError(f"Expected a preset name or a Preset, got {type(name_or_preset).__name__}")
+    if not overrides:
+        return base
+    valid = [f.name for f in dataclasses.fields(Preset)]
+    unknown = sorted(set(overrides) - set(valid))
+    if unknown:
+        raise ValueError(f"Unknown preset field(s) {unknown}; valid fields: {', '.join(valid)}")
+    return dataclasses.replace(base, **overrides)
