@@ -86,6 +86,8 @@ class SequenceReplayBuffer(BaseBuffer):
         when False every ``done`` counts as a terminal
     :param extra_keys: names of extra per-row float32 fields (e.g. ``("rho", "refresh_weight",
         "is_expert")``), or a mapping name -> fill value written into new rows (default 0.0)
+    :param info_keys: extra keys filled by :meth:`add` from each step's info dict (e.g.
+        ``("is_success",)``), on the row of the observation that step reached
     """
 
     observations: np.ndarray | dict[str, np.ndarray]
@@ -108,6 +110,7 @@ class SequenceReplayBuffer(BaseBuffer):
         optimize_memory_usage: bool = False,
         handle_timeout_termination: bool = True,
         extra_keys: Sequence[str] | Mapping[str, float] = (),
+        info_keys: Sequence[str] = (),
     ):
         if optimize_memory_usage:
             raise ValueError(
@@ -142,6 +145,12 @@ class SequenceReplayBuffer(BaseBuffer):
             if key in RESERVED_KEYS or key == _SINGLE:
                 raise ValueError(f"Extra key {key!r} collides with a reserved row field {RESERVED_KEYS}")
         self.extra_keys: tuple[str, ...] = tuple(self.extra_defaults)
+        if isinstance(info_keys, str):
+            info_keys = (info_keys,)
+        missing = [k for k in info_keys if k not in self.extra_defaults]
+        if missing:
+            raise ValueError(f"info_keys {missing} must also be registered in extra_keys {self.extra_keys}")
+        self.info_keys: tuple[str, ...] = tuple(info_keys)
 
         cap, n = self.buffer_size, self.n_envs
         self._is_dict_obs = isinstance(observation_space, spaces.Dict)
@@ -415,6 +424,10 @@ class SequenceReplayBuffer(BaseBuffer):
                 self._in_episode[i] = True
             truncated = bool(infos[i].get("TimeLimit.truncated", False)) and self.handle_timeout_termination
             terminal = bool(dones[i]) and not truncated
+            # info_keys describe the observation the step reached, so they go on its row.
+            info_extras = {
+                key: np.array([float(infos[i].get(key, 0.0))], dtype=np.float32) for key in self.info_keys
+            }
             self._write_rows(
                 i,
                 {k: v[i : i + 1] for k, v in next_obs_d.items()},
@@ -423,6 +436,7 @@ class SequenceReplayBuffer(BaseBuffer):
                 false1,
                 np.array([terminal]),
                 np.array([dones[i]]),
+                info_extras,
             )
             if dones[i]:
                 finished.append((i, self._finish_episode(i)))

@@ -1,5 +1,9 @@
 """Callbacks that RAIF wires into ``learn()``.
 
+:class:`SelfRevisionCallback` labels every finished episode (Algorithm 1 of the appendix) when it
+enters the replay: preference rates ``rho`` per observation and actor-refresh weights per action,
+and copies episodes with a success step into the positive buffer M+.
+
 :class:`ImaginationCallback` is the imagination phase of Algorithm 2 (behaviour learning from
 world-model states) as an SB3 callback: after every world-model update, ``RAIF.train`` hands it the
 posterior states of the batch, and by default it trains actor and critic on rollouts imagined from
@@ -12,8 +16,11 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_raif.raif.self_revision import preference_rates
 
 
 class ImaginationCallback(BaseCallback):
@@ -56,3 +63,81 @@ class ImaginationCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
+
+
+def label_episode(
+    buffer: Any,
+    env_index: int,
+    rows: np.ndarray,
+    alpha: float = 0.4,
+    beta: float = 0.3,
+    eps: float = 1e-3,
+) -> bool:
+    """Write the self-revision labels of one stored episode into its rows; return whether it succeeded.
+
+    The episode's ``L + 1`` rows hold observations ``o_0 .. o_L`` and the ``L`` actions between them:
+    ``is_expert`` sits on the row where the action was taken, ``is_success`` on the row the step
+    reached. :func:`~sb3_raif.raif.self_revision.preference_rates` gives ``rho`` for ``o_0 .. o_{L-1}``
+    and a refresh weight per action; the final observation ``o_L`` gets the same rule one step further:
+    ``rho_L = refresh_weight[L-1]`` in a successful episode (the goal state itself is preferred) and
+    ``-1`` in a failed one (the negative rate ``-beta**(L-1-t)`` clipped at ``t = L``). No action is taken
+    at ``o_L``, so its refresh weight is 0.
+
+    :param buffer: a buffer with ``rho``, ``refresh_weight``, ``is_expert`` and ``is_success`` extras
+    :param env_index: the env whose ring holds the episode
+    :param rows: its ring rows, oldest first
+    :return: True when the episode has a success step
+    """
+    if len(rows) < 2:
+        return False
+    is_success = buffer.get_extra(env_index, rows[1:], "is_success") > 0.5
+    is_expert = buffer.get_extra(env_index, rows[:-1], "is_expert") > 0.5
+    rho, weight = preference_rates(is_expert, is_success, alpha=alpha, beta=beta, eps=eps)
+    success = bool(is_success.any())
+    final_rho = weight[-1] if success else -1.0
+    buffer.set_extra(env_index, rows, "rho", np.append(rho, final_rho))
+    buffer.set_extra(env_index, rows, "refresh_weight", np.append(weight, 0.0))
+    return success
+
+
+class SelfRevisionCallback(BaseCallback):
+    """Labels each finished episode as it enters the replay and fills the positive buffer M+.
+
+    SB3 calls ``on_rollout_end`` right after the env step has been stored (RAIF collects one step per
+    rollout), so every episode that ended in that step, in any env of a VecEnv, is labelled at once.
+
+    :param alpha: success discount of the self-revision (0.4)
+    :param beta: failure decay (0.3)
+    :param eps: positive-carry cut (1e-3)
+    :param use_positive_buffer: copy episodes with a success step into M+
+    :param verbose: verbosity
+    """
+
+    def __init__(
+        self,
+        alpha: float = 0.4,
+        beta: float = 0.3,
+        eps: float = 1e-3,
+        use_positive_buffer: bool = True,
+        verbose: int = 0,
+    ):
+        super().__init__(verbose)
+        self.alpha, self.beta, self.eps = alpha, beta, eps
+        self.use_positive_buffer = use_positive_buffer
+        self.episodes = 0
+        self.successful_episodes = 0
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        buffer = self.model.replay_buffer
+        for env_index, rows in buffer.finished_episodes:
+            success = label_episode(buffer, env_index, rows, self.alpha, self.beta, self.eps)
+            self.episodes += 1
+            if success:
+                self.successful_episodes += 1
+                if self.use_positive_buffer:
+                    buffer.add_positive(env_index, rows)
+        # Labelled once: the list is only refreshed by the next add().
+        buffer.finished_episodes = []

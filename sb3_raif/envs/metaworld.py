@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 from gymnasium import spaces
 
@@ -91,6 +92,9 @@ class MetaWorldTask(gym.Env):
         if seed is not None:
             self.metaworld_env.seed(seed)
         obs, info = self.metaworld_env.reset()
+        # Meta-World moves its goal site after its last forward pass, leaving site_xpos (what the
+        # renderer draws) from the previous goal: recompute so the first frame shows this episode's.
+        mujoco.mj_forward(self.metaworld_env.model, self.metaworld_env.data)
         return obs.astype(np.float32), info
 
     def step(self, action):

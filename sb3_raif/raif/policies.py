@@ -30,6 +30,7 @@ from sb3_raif.raif.world_model import (
     detach_states,
     flatten_states,
     observation_shapes_from_space,
+    tensors_to_floats,
 )
 
 
@@ -54,6 +55,9 @@ class RAIFPolicy(BasePolicy):
     :param lr_schedule: world-model learning rate schedule (SB3's ``learning_rate``)
     :param preset: size preset name (``debug``, ``tiny``, ``small``, ``medium``, ``large``) or a Preset;
         it also holds the actor/critic learning rates, Adam epsilons and gradient clips
+    :param use_crspp: build the CRSPP prior preference model (eq. 5) and its similarity term in G
+    :param use_ig: build the information-gain ensemble (eq. 12-13) and its ``-IG`` term in G
+    :param use_actor_refresh: add the actor-refresh imitation term to the actor loss (eq. 10)
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -65,6 +69,9 @@ class RAIFPolicy(BasePolicy):
         action_space: spaces.Space,
         lr_schedule: Schedule,
         preset: str | Preset = "tiny",
+        use_crspp: bool = True,
+        use_ig: bool = True,
+        use_actor_refresh: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **preset_overrides: Any,
@@ -84,6 +91,7 @@ class RAIFPolicy(BasePolicy):
         )
         self._check_observation_space(observation_space)
         self.preset = get_preset(preset, **preset_overrides)
+        self.use_crspp, self.use_ig, self.use_actor_refresh = use_crspp, use_ig, use_actor_refresh
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
 
@@ -96,9 +104,28 @@ class RAIFPolicy(BasePolicy):
         shapes = observation_shapes_from_space(self.observation_space)
         self.world_model = WorldModel(shapes, self.action_dim, p)
         self.behavior = Behavior(p, feat_dim=self.world_model.feat_dim, action_dim=self.action_dim)
+        # A switched-off part is not built at all: no parameters, no compute, no loss term.
+        from sb3_raif.raif.info_gain import InfoGainEnsemble
+        from sb3_raif.raif.preference import CRSPP
+
+        self.crspp = CRSPP(self.world_model.encoder.out_dim, p) if self.use_crspp else None
+        self.info_gain = (
+            InfoGainEnsemble(self.world_model.feat_dim, self.action_dim, p.stoch * p.classes, p)
+            if self.use_ig
+            else None
+        )
         kwargs = dict(self.optimizer_kwargs or {})
+        # World model and CRSPP share the encoder, hence one optimiser (DESIGN section 3).
+        model_params = list(self.world_model.parameters())
+        if self.crspp is not None:
+            model_params += list(self.crspp.parameters())
         self.world_model_optimizer = self.optimizer_class(
-            self.world_model.parameters(), lr=lr_schedule(1), eps=p.model_eps, **kwargs
+            model_params, lr=lr_schedule(1), eps=p.model_eps, **kwargs
+        )
+        self.info_gain_optimizer = (
+            self.optimizer_class(self.info_gain.parameters(), lr=p.ig_lr, eps=p.ig_eps, **kwargs)
+            if self.info_gain is not None
+            else None
         )
         self.actor_optimizer = self.optimizer_class(
             self.behavior.actor_parameters(), lr=p.actor_lr, eps=p.actor_eps, **kwargs
@@ -109,47 +136,142 @@ class RAIFPolicy(BasePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(preset=self.preset)
+        data.update(
+            preset=self.preset,
+            use_crspp=self.use_crspp,
+            use_ig=self.use_ig,
+            use_actor_refresh=self.use_actor_refresh,
+        )
         return data
 
+    def optimizer_names(self) -> list[str]:
+        """Attribute names of the optimisers this policy holds (for saving)."""
+        names = ["world_model_optimizer", "actor_optimizer", "critic_optimizer"]
+        return names + (["info_gain_optimizer"] if self.info_gain_optimizer is not None else [])
+
     # -------------------------------------------------------------- training
+    def _model_parameters(self) -> list[th.nn.Parameter]:
+        return [p for group in self.world_model_optimizer.param_groups for p in group["params"]]
+
     def train_world_model(self, samples: SequenceSamples) -> tuple[dict[str, th.Tensor], dict[str, float]]:
-        """One world-model step on a ``B x T`` batch (eq. 4); returns the detached posterior and metrics."""
-        loss, post, metrics = self.world_model.loss(samples)
+        """One step of world model (eq. 4), CRSPP (eq. 5) and IG ensemble (eq. 13) on a ``B x T`` batch.
+
+        :return: the detached start states for imagination (the world-model posterior; with CRSPP also
+            its posterior under ``pref_*`` keys) and the metrics
+        """
+        p = self.preset
+        out: dict[str, th.Tensor] = {}
+        loss, post, metrics = self.world_model.loss(samples, embed_out=out)
+        starts = detach_states(post)
+        if self.crspp is not None:
+            crspp_loss, pref_post, crspp_metrics = self.crspp.loss(
+                out["embed"], samples.is_first, post, samples.extras["rho"]
+            )
+            loss = loss + crspp_loss
+            metrics.update(crspp_metrics)
+            starts.update({f"pref_{k}": v.detach() for k, v in pref_post.items()})
         self.world_model_optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        norm = th.nn.utils.clip_grad_norm_(self.world_model.parameters(), self.preset.model_clip)
+        norm = th.nn.utils.clip_grad_norm_(self._model_parameters(), p.model_clip)
         self.world_model_optimizer.step()
         metrics["world_model/grad_norm"] = float(norm)
-        return detach_states(post), metrics
+        if self.info_gain is not None:
+            assert self.info_gain_optimizer is not None
+            ig_loss, ig_metrics = self.info_gain.loss(
+                *self.info_gain.training_batch(starts, samples.action, samples.is_first)
+            )
+            self.info_gain_optimizer.zero_grad(set_to_none=True)
+            ig_loss.backward()
+            th.nn.utils.clip_grad_norm_(self.info_gain.parameters(), p.ig_clip)
+            self.info_gain_optimizer.step()
+            metrics.update(ig_metrics)
+        return starts, metrics
+
+    def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
+        """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - IG`` with the preset's scales."""
+        p = self.preset
+        if self.crspp is None and self.info_gain is None:
+            return None
+        extra: dict[str, th.Tensor] = {}
+
+        def objective(traj: dict[str, th.Tensor]) -> th.Tensor:
+            g = p.g_reward * traj["reward"]
+            if self.crspp is not None and pref_start is not None:
+                with th.no_grad():
+                    # The preference rollout: CRSPP's prior rolled H steps action-free from its posterior.
+                    pref = self.crspp.imagine(pref_start, traj["action"].shape[0])
+                    target = self.crspp.get_feat(pref)[1:]
+                similarity = th.nn.functional.cosine_similarity(traj["feat"][1:], target, dim=-1)
+                g = g + p.g_similarity * similarity
+                extra["behavior/preference_similarity"] = similarity.detach().mean()
+            if self.info_gain is not None:
+                info_gain = self.info_gain.info_gain(traj["feat"][:-1], traj["action"])
+                g = g - p.g_info_gain * info_gain
+                extra["behavior/info_gain"] = info_gain.detach().mean()
+            return g
+
+        objective.metrics = extra  # type: ignore[attr-defined]
+        return objective
+
+    def _actor_refresh_loss(
+        self, start_states: dict[str, th.Tensor], samples: SequenceSamples
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """``-actor_refresh * w_t * log pi(a*_t | sg(s_t))`` over the replayed batch (eq. 10).
+
+        Row ``t + 1`` of the buffer holds the action taken at ``o_t``; its weight ``w_t`` (the revised
+        soft mask) sits on row ``t``. Pairs across an episode boundary carry no action and are masked.
+        """
+        feat = self.world_model.get_feat(start_states)[:, :-1].detach()
+        replayed = samples.action[:, 1:]
+        weight = samples.extras["refresh_weight"][:, :-1] * (1.0 - samples.is_first[:, 1:])
+        log_prob = self.behavior.actor(feat).log_prob(replayed)
+        loss = -(self.preset.actor_refresh * weight * log_prob).mean()
+        return loss, weight.mean()
 
     def train_behavior(
         self, start_states: dict[str, th.Tensor], samples: SequenceSamples, train_actor: bool = True
     ) -> tuple[dict[str, float], dict[str, th.Tensor]]:
         """Imagine from every posterior state of the batch and step critic (and actor) (eq. 6-10).
 
-        :param start_states: posterior states ``(B, T, ...)`` of the world-model step (detached)
-        :param samples: the batch they came from (its continue flags weight the start states)
+        :param start_states: start states ``(B, T, ...)`` from :meth:`train_world_model` (detached)
+        :param samples: the batch they came from (continue flags weight the starts; refresh labels)
         :param train_actor: step the actor too
         :return: metrics and the imagined trajectory
         """
         p = self.preset
-        start = flatten_states(start_states)
+        flat = flatten_states(start_states)
+        pref_start = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")} or None
+        objective = self._objective_fn(pref_start)
+        frozen_modules = [m for m in (self.crspp, self.info_gain) if m is not None]
         actor_loss, critic_loss, metrics, traj = self.behavior.losses(
-            self.world_model, start, start_cont=samples.cont.reshape(-1)
+            self.world_model,
+            {k: flat[k] for k in ("deter", "stoch", "logits")},
+            objective_fn=objective,
+            start_cont=samples.cont.reshape(-1),
+            frozen_modules=frozen_modules,
         )
+        extra = dict(getattr(objective, "metrics", {}))
+        if self.use_actor_refresh and train_actor:
+            refresh_loss, refresh_weight = self._actor_refresh_loss(start_states, samples)
+            actor_loss = actor_loss + refresh_loss
+            extra.update(
+                {"behavior/actor_refresh_loss": refresh_loss, "behavior/refresh_weight": refresh_weight}
+            )
         self.critic_optimizer.zero_grad(set_to_none=True)
         if train_actor:
             self.actor_optimizer.zero_grad(set_to_none=True)
             (actor_loss + critic_loss).backward()
-            actor_norm = th.nn.utils.clip_grad_norm_(self.behavior.actor_parameters(), p.actor_clip)
+            extra["behavior/actor_grad_norm"] = th.nn.utils.clip_grad_norm_(
+                self.behavior.actor_parameters(), p.actor_clip
+            )
             self.actor_optimizer.step()
-            metrics["behavior/actor_grad_norm"] = float(actor_norm)
         else:
             critic_loss.backward()
-        critic_norm = th.nn.utils.clip_grad_norm_(self.behavior.critic_parameters(), p.critic_clip)
+        extra["behavior/critic_grad_norm"] = th.nn.utils.clip_grad_norm_(
+            self.behavior.critic_parameters(), p.critic_clip
+        )
         self.critic_optimizer.step()
-        metrics["behavior/critic_grad_norm"] = float(critic_norm)
+        metrics.update(tensors_to_floats(extra))
         return metrics, traj
 
     # ------------------------------------------------------------------ acting

@@ -18,7 +18,8 @@ from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from sb3_raif.common.buffers import SequenceReplayBuffer
-from sb3_raif.common.callbacks import ImaginationCallback
+from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback
+from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
 
@@ -54,11 +55,14 @@ class RAIF(OffPolicyAlgorithm):
     :param gae_lambda: lambda of the lambda-returns (0.95)
     :param preset: network size preset: ``debug``, ``tiny``, ``small``, ``medium`` or ``large``; every
         field can be overridden through ``policy_kwargs`` (e.g. ``policy_kwargs=dict(deter=256)``)
-    :param use_crspp: the contrastive recurrent state prior preference model (R-AIF issue; not yet built)
-    :param use_ig: the information-gain ensemble term (not yet built)
-    :param use_actor_refresh: the actor-refresh imitation term (not yet built)
-    :param use_positive_buffer: the positive replay buffer M+ (not yet built)
-    :param replay_buffer_class: replay buffer class (default :class:`SequenceReplayBuffer`)
+    :param use_crspp: the contrastive recurrent state prior preference model (eq. 5) and its
+        similarity term in the expected free energy G (eq. 7)
+    :param use_ig: the information-gain ensemble (eq. 12-13) and its ``-IG`` term in G
+    :param use_actor_refresh: the actor-refresh imitation term of the actor loss (eq. 10)
+    :param use_positive_buffer: the positive replay buffer M+, sampled on every other update
+    :param success_discount: alpha of the self-revision (Algorithm 1; 0.4)
+    :param failure_decay: beta of the self-revision (0.3)
+    :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
     :param stats_window_size: episodes averaged in the rollout logs
@@ -93,10 +97,12 @@ class RAIF(OffPolicyAlgorithm):
         gamma: float = 1 - 1 / 333,
         gae_lambda: float = 0.95,
         preset: str | Preset = "tiny",
-        use_crspp: bool = False,
-        use_ig: bool = False,
-        use_actor_refresh: bool = False,
-        use_positive_buffer: bool = False,
+        use_crspp: bool = True,
+        use_ig: bool = True,
+        use_actor_refresh: bool = True,
+        use_positive_buffer: bool = True,
+        success_discount: float = 0.4,
+        failure_decay: float = 0.3,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -107,17 +113,6 @@ class RAIF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        for name, flag in (
-            ("use_crspp", use_crspp),
-            ("use_ig", use_ig),
-            ("use_actor_refresh", use_actor_refresh),
-            ("use_positive_buffer", use_positive_buffer),
-        ):
-            if flag:
-                raise NotImplementedError(
-                    f"{name}=True: the R-AIF parts (CRSPP, information gain, actor refresh, positive "
-                    "buffer) are not built yet; this version is the DreamerV3-style baseline"
-                )
         super().__init__(
             policy,
             env,
@@ -128,7 +123,7 @@ class RAIF(OffPolicyAlgorithm):
             gamma=gamma,
             train_freq=(1, "step"),
             gradient_steps=-1,
-            replay_buffer_class=replay_buffer_class or SequenceReplayBuffer,
+            replay_buffer_class=replay_buffer_class or DualSequenceReplayBuffer,
             replay_buffer_kwargs=replay_buffer_kwargs,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
@@ -159,9 +154,12 @@ class RAIF(OffPolicyAlgorithm):
         self.use_ig = use_ig
         self.use_actor_refresh = use_actor_refresh
         self.use_positive_buffer = use_positive_buffer
+        self.success_discount = success_discount
+        self.failure_decay = failure_decay
         self._requested_batch_size = batch_size
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
+        self.self_revision_callback: SelfRevisionCallback | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -196,21 +194,31 @@ class RAIF(OffPolicyAlgorithm):
             )
         # The policy gets the resolved preset; the remaining policy_kwargs are its own arguments.
         self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in _PRESET_FIELDS}
-        self.policy_kwargs["preset"] = config
+        self.policy_kwargs.update(
+            preset=config,
+            use_crspp=self.use_crspp,
+            use_ig=self.use_ig,
+            use_actor_refresh=self.use_actor_refresh,
+        )
+        if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
+            raise ValueError(
+                "use_positive_buffer=True needs a DualSequenceReplayBuffer (or subclass) as "
+                f"replay_buffer_class, got {self.replay_buffer_class.__name__}"
+            )
         super()._setup_model()
         self._n_updates_done = getattr(self, "_n_updates_done", 0)
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_latent_state", "imagination_callback"]
+        return [
+            *super()._excluded_save_params(),
+            "_latent_state",
+            "imagination_callback",
+            "self_revision_callback",
+        ]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         # The return normaliser and the slow critic are buffers/modules of the policy.
-        return [
-            "policy",
-            "policy.world_model_optimizer",
-            "policy.actor_optimizer",
-            "policy.critic_optimizer",
-        ], []
+        return ["policy", *(f"policy.{name}" for name in self.policy.optimizer_names())], []
 
     # --------------------------------------------------------------- acting
     def predict(  # type: ignore[override]
@@ -229,6 +237,41 @@ class RAIF(OffPolicyAlgorithm):
         :return: the action(s) and the next state
         """
         return self.policy.predict(observation, state, episode_start, deterministic)
+
+    @th.no_grad()
+    def preferred_images(
+        self,
+        observations: np.ndarray | dict[str, np.ndarray],
+        episode_start: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """The agent's goal images (the paper's Figure 3): CRSPP states decoded by the world model.
+
+        :param observations: a sequence of ``T`` observations as the env gives them (``(T, H, W, 3)``
+            images, or a dict of such arrays per camera)
+        :param episode_start: ``(T,)`` bool, where a new episode starts (default: only at ``t = 0``)
+        :return: ``{camera: (T, H, W, 3) uint8}``, one preferred image per time step and camera
+        """
+        if self.policy.crspp is None:
+            raise ValueError(
+                "preferred_images needs the CRSPP model: this RAIF was built with use_crspp=False"
+            )
+        obs, _ = self.policy.obs_to_tensor(observations)
+        length = self.policy._batch_size(obs)
+        starts = np.zeros(length, bool) if episode_start is None else np.asarray(episode_start, bool)
+        starts = starts.copy()
+        starts[0] = True
+        if starts.shape != (length,):
+            raise ValueError(f"episode_start must have shape ({length},), got {starts.shape}")
+        self.policy.set_training_mode(False)
+        world_model = self.policy.world_model
+        embed = world_model.encode_obs(obs)[None]  # (1, T, E)
+        is_first = th.as_tensor(starts, dtype=th.float32, device=self.device)[None]
+        feat = self.policy.crspp.preferred_feat(embed, is_first)
+        decoded = world_model.decoder(feat[0])
+        return {
+            key: world_model.images_to_uint8(decoded[key]).permute(0, 2, 3, 1).cpu().numpy()
+            for key in world_model.image_keys
+        }
 
     def _sample_action(
         self,
@@ -258,13 +301,28 @@ class RAIF(OffPolicyAlgorithm):
     # -------------------------------------------------------------- callbacks
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool = False) -> BaseCallback:
         callback = super()._init_callback(callback, progress_bar)
+        before, after = [], []
         found = _find_callback(callback, ImaginationCallback)
         if found is None:
             found = ImaginationCallback()
-            found.init_callback(self)
-            callback = CallbackList([callback, found])
-            callback.init_callback(self)
+            after.append(found)
         self.imagination_callback = found
+        # Episode labels feed CRSPP (rho), the actor refresh (weights) and M+; the dreamer baseline
+        # (all four parts off) has no use for them. They come first, so that the user's callbacks
+        # already see labelled episodes.
+        needs_labels = self.use_crspp or self.use_actor_refresh or self.use_positive_buffer
+        revision = _find_callback(callback, SelfRevisionCallback)
+        if needs_labels and revision is None:
+            revision = SelfRevisionCallback(
+                alpha=self.success_discount,
+                beta=self.failure_decay,
+                use_positive_buffer=self.use_positive_buffer,
+            )
+            before.append(revision)
+        self.self_revision_callback = revision
+        if before or after:
+            callback = CallbackList([*before, callback, *after])
+            callback.init_callback(self)
         return callback
 
     # -------------------------------------------------------------- training
@@ -276,6 +334,21 @@ class RAIF(OffPolicyAlgorithm):
         owed = int(steps * self.train_ratio / (self.batch_size * self.sequence_length)) + 1
         return max(0, owed - self._n_updates_done)
 
+    def _sample_batch(self):
+        """The batch of the next update: alternately from M and M+ (once M+ holds B x T rows)."""
+        if self.use_positive_buffer:
+            samples, positive = self.replay_buffer.sample_alternating(
+                self._n_updates_done, self.batch_size, self.sequence_length, env=self._vec_normalize_env
+            )
+        else:
+            samples = self.replay_buffer.sample(
+                self.batch_size, self.sequence_length, env=self._vec_normalize_env
+            )
+            positive = False
+        if "rho" in samples.extras:
+            self.logger.record_mean("train/rho_mean", float(samples.extras["rho"].mean()))
+        return samples, positive
+
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """Run the updates the train ratio owes (SB3's ``gradient_steps`` is not used)."""
         due = self._updates_due()
@@ -283,18 +356,23 @@ class RAIF(OffPolicyAlgorithm):
             return
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.world_model_optimizer])
+        from_positive = 0
         for _ in range(due):
-            samples = self.replay_buffer.sample(
-                self.batch_size, self.sequence_length, env=self._vec_normalize_env
-            )
+            samples, positive = self._sample_batch()
+            from_positive += positive
             post, metrics = self.policy.train_world_model(samples)
             assert self.imagination_callback is not None, "learn() installs the imagination callback"
             metrics.update(self.imagination_callback.on_imagination(post, samples))
             self.policy.behavior.critic.update_slow()
             self._n_updates_done += 1
             for key, value in metrics.items():
-                self.logger.record_mean(key, value)
+                # nan marks "not measured in this batch" (e.g. no rho < 0 step): leave it out of the mean.
+                if np.isfinite(value):
+                    self.logger.record_mean(key, value)
         self._n_updates += due
+        if self.use_positive_buffer:
+            self.logger.record_mean("train/positive_fraction", from_positive / due)
+            self.logger.record("train/positive_buffer_rows", self.replay_buffer.positive.size())
         replayed = self._n_updates_done * self.batch_size * self.sequence_length
         self.logger.record("train/n_updates", self._n_updates_done, exclude="tensorboard")
         self.logger.record("train/train_ratio", replayed / max(1, self.num_timesteps - self.learning_starts))

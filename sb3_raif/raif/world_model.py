@@ -561,7 +561,10 @@ class WorldModel(nn.Module):
 
     # ------------------------------------------------------------------ loss
     def loss(
-        self, samples: SequenceSamples, state: Mapping[str, torch.Tensor] | None = None
+        self,
+        samples: SequenceSamples,
+        state: Mapping[str, torch.Tensor] | None = None,
+        embed_out: dict[str, torch.Tensor] | None = None,
     ) -> tuple[torch.Tensor, State, dict[str, float]]:
         """World-model loss of one ``B x T`` batch (eq. 4 with KL balancing, appendix B).
 
@@ -572,12 +575,16 @@ class WorldModel(nn.Module):
         :param samples: batch from :class:`~sb3_raif.common.buffers.SequenceReplayBuffer`.
         :param state: RSSM state before the first row, or ``None`` (``is_first`` is 1 at ``t = 0``
             anyway, so it only matters for windows that continue an earlier one).
+        :param embed_out: if given, receives the encoder's embedding ``(B, T, E)`` under ``"embed"``
+            (still attached), so a model sharing the encoder (CRSPP) needs no second encoder pass.
         :return: ``(loss, post, metrics)``: scalar loss with gradients; posterior states
             ``(B, T, ...)`` (still attached: detach them for behaviour learning); float metrics.
         """
         p = self.preset
         obs = self.preprocess(samples.obs)
         embed, images, vectors = self.encoder(obs, return_inputs=True)
+        if embed_out is not None:
+            embed_out["embed"] = embed
         post, prior = self.rssm.observe(embed, samples.action, samples.is_first, state)
         feat = self.rssm.get_feat(post)  # (B, T, F)
         terms: dict[str, torch.Tensor] = {}

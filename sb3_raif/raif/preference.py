@@ -1,0 +1,403 @@
+"""Contrastive recurrent state prior preference model, CRSPP (section 3.2 of the paper, eq. 5).
+
+CRSPP is a second RSSM without actions: a posterior ``q_phi(s_t | o_t)`` (``h_t`` and the
+observation embedding) and an action-free transition prior ``p_phi(s_t | s_{t-1})``. It reads the
+*same* encoder embedding as the world model (the caller passes ``WorldModel`` embeddings; the
+world model and CRSPP share one optimiser, so gradients may flow into the shared encoder). Its
+states are dicts with the keys and sizes of the world model's RSSM states:
+
+* ``"deter"``  ``(..., D)``: its own GRU state (``D = preset.deter``);
+* ``"stoch"``  ``(..., S, C)``: straight-through one-hot sample (``S = preset.stoch``,
+  ``C = preset.classes``);
+* ``"logits"`` ``(..., S, C)``: raw logits (the 1 % unimix is applied by
+  :class:`~sb3_raif.common.distributions.OneHotDist` and in the KL, never stored),
+
+so :meth:`CRSPP.get_feat` has the dimension of ``WorldModel.feat_dim`` and the cosine similarity
+of eq. 5 (training) and of ``G`` (eq. 7-8, behaviour) compares like with like.
+
+Training (eq. 5), per step ``t`` of a replayed ``B x T`` batch with preference rates ``rho_t``
+(self-revision, appendix C; ``rho_t`` belongs to ``o_t``):
+
+``L_t = max(0, sgn rho_t) * KLbal(q_phi(s|o_t) || p_phi(s|s_{t-1}))
+        - contrast_scale * rho_t * cos(feat(s_hat_t), sg(feat(s_t)))``
+
+with ``s_hat_t ~ q_phi`` (CRSPP posterior sample) and ``s_t`` the world-model posterior sample.
+
+Behaviour (eq. 7-8): :meth:`CRSPP.imagine` rolls the action-free prior ``H`` steps from the CRSPP
+posterior of every start row ("preference rollout"); the behaviour objective compares it with the
+world model's imagined states, ``cos(s_tau, sg(s_hat_tau))``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from sb3_raif.common.distributions import OneHotDist, unimix_probs
+from sb3_raif.common.networks import LayerNormGRUCell
+from sb3_raif.common.presets import Preset
+from sb3_raif.raif.world_model import sample_onehot, tensors_to_floats
+
+__all__ = ["CRSPP", "balanced_kl_per_step"]
+
+State = dict[str, torch.Tensor]
+
+
+def balanced_kl_per_step(
+    post_logits: torch.Tensor,
+    prior_logits: torch.Tensor,
+    unimix: float,
+    free_bits: float,
+    dyn_scale: float,
+    rep_scale: float,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-step KL balancing with free bits (appendix B; same math as ``RSSM.kl_loss``).
+
+    ``dyn_t = max(free, KL(sg(q) || p))`` trains the prior, ``rep_t = max(free, KL(q || sg(p)))``
+    the posterior, each summed over the ``stoch`` categoricals and clipped per step. Unlike
+    ``RSSM.kl_loss`` nothing is averaged here, so the caller can mask steps (eq. 5 keeps the KL of
+    steps with ``rho_t > 0`` only). The unimix'd probabilities and their logs are computed once
+    and shared by both terms (the two KLs differ only in where the stop-gradient sits).
+
+    :param post_logits: ``(..., S, C)`` raw posterior logits.
+    :param prior_logits: ``(..., S, C)`` raw prior logits.
+    :param unimix: uniform mix applied to both distributions.
+    :param free_bits: clip value of each term (nats).
+    :param dyn_scale: weight of the dyn term (0.5).
+    :param rep_scale: weight of the rep term (0.1).
+    :return: ``(loss_t, kl_t)``, both ``(...)``: ``dyn_scale * dyn_t + rep_scale * rep_t`` (with
+        gradients) and the raw, unclipped ``KL(q || p)`` (detached, for metrics).
+    """
+    q = unimix_probs(post_logits, unimix)
+    p = unimix_probs(prior_logits, unimix)
+    log_q, log_p = torch.log(q), torch.log(p)
+    q_sg, log_q_sg, log_p_sg = q.detach(), log_q.detach(), log_p.detach()
+    dyn_raw = (q_sg * (log_q_sg - log_p)).sum((-1, -2))
+    rep_raw = (q * (log_q - log_p_sg)).sum((-1, -2))
+    loss = dyn_scale * dyn_raw.clamp(min=free_bits) + rep_scale * rep_raw.clamp(min=free_bits)
+    return loss, dyn_raw.detach()
+
+
+class CRSPP(nn.Module):
+    """Action-free RSSM prior preference model (eq. 5), sized like the world model's RSSM.
+
+    * transition / prior ``p_phi(s_t | s_{t-1})``: ``x = SiLU(LN(W_s s_{t-1}))``,
+      ``h_t = GRU(x, h_{t-1})``, ``logits = W_p SiLU(LN(W_o h_t))`` (the world model's RSSM
+      without the action input);
+    * posterior ``q_phi(s_t | o_t)``: ``logits = W_q SiLU(LN(W_h h_t + W_e embed_t))``.
+
+    The initial state follows ``preset.rssm_initial`` as in the world model (``"learned"``:
+    ``deter = tanh(w)``, ``stoch`` = mode of its prior; ``"zeros"``).
+
+    :param embed_dim: size E of the (shared) encoder embedding, ``WorldModel.encoder.out_dim``.
+    :param preset: sizes and constants (``deter``, ``stoch``, ``classes``, ``rssm_units``,
+        ``norm_eps``, ``unimix``, ``free_bits``, ``kl_dyn``, ``kl_rep``, ``contrast_scale``).
+    """
+
+    def __init__(self, embed_dim: int, preset: Preset) -> None:
+        super().__init__()
+        self.preset = preset
+        self.embed_dim = int(embed_dim)
+        self.deter_size = preset.deter
+        self.stoch = preset.stoch
+        self.classes = preset.classes
+        self.unimix = preset.unimix
+        units, eps = preset.rssm_units, preset.norm_eps
+        flat = preset.stoch * preset.classes
+        # prior path (img_step): no action input
+        self.img_in = nn.Sequential(
+            nn.Linear(flat, units, bias=False), nn.LayerNorm(units, eps=eps), nn.SiLU()
+        )
+        self.gru = LayerNormGRUCell(units, preset.deter, eps)
+        self.img_out = nn.Sequential(
+            nn.Linear(preset.deter, units, bias=False), nn.LayerNorm(units, eps=eps), nn.SiLU()
+        )
+        self.img_logits = nn.Linear(units, flat)
+        # posterior path (obs_step); Linear(concat(h, e)) written as a sum of two linears so the
+        # embedding projection of a whole sequence is one matmul before the time loop.
+        self.obs_out_deter = nn.Linear(preset.deter, units, bias=False)
+        self.obs_out_embed = nn.Linear(self.embed_dim, units, bias=False)
+        self.obs_out_norm = nn.LayerNorm(units, eps=eps)
+        self.obs_logits = nn.Linear(units, flat)
+        self.learned_initial = preset.rssm_initial == "learned"
+        if self.learned_initial:
+            self.initial_deter = nn.Parameter(torch.zeros(preset.deter))
+
+    # ------------------------------------------------------------------ small pieces
+    @property
+    def feat_size(self) -> int:
+        """``deter + stoch * classes``, equal to ``WorldModel.feat_dim`` for the same preset."""
+        return self.deter_size + self.stoch * self.classes
+
+    def _logits(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
+        return layer(x).reshape(*x.shape[:-1], self.stoch, self.classes)
+
+    def prior_logits(self, deter: torch.Tensor) -> torch.Tensor:
+        """Prior logits ``(..., S, C)`` of ``p_phi(s_t | h_t)`` from ``deter`` ``(..., D)``."""
+        return self._logits(self.img_logits, self.img_out(deter))
+
+    def _sample(self, logits: torch.Tensor, sample: bool = True) -> torch.Tensor:
+        dist = OneHotDist(logits, self.unimix)
+        return sample_onehot(dist) if sample else dist.mode()
+
+    def _transition(self, stoch: torch.Tensor, deter: torch.Tensor) -> torch.Tensor:
+        """``h_t = GRU(SiLU(LN(W_s s_{t-1})), h_{t-1})``."""
+        return self.gru(self.img_in(stoch.flatten(-2)), deter)
+
+    def _posterior_logits(self, deter: torch.Tensor, embed_proj: torch.Tensor) -> torch.Tensor:
+        x = F.silu(self.obs_out_norm(self.obs_out_deter(deter) + embed_proj))
+        return self._logits(self.obs_logits, x)
+
+    # ------------------------------------------------------------------ public API
+    def initial(self, n: int) -> State:
+        """Initial state of ``n`` sequences.
+
+        :param n: batch size N.
+        :return: ``{"deter": (N, D), "stoch": (N, S, C), "logits": (N, S, C)}``.
+        """
+        shape = (self.stoch, self.classes)
+        if not self.learned_initial:
+            ref = self.img_logits.weight
+            return {
+                "deter": ref.new_zeros(n, self.deter_size),
+                "stoch": ref.new_zeros(n, *shape),
+                "logits": ref.new_zeros(n, *shape),
+            }
+        deter = torch.tanh(self.initial_deter)[None]
+        logits = self.prior_logits(deter)
+        stoch = OneHotDist(logits, self.unimix).mode()
+        return {
+            "deter": deter.expand(n, -1),
+            "stoch": stoch.expand(n, *shape),
+            "logits": logits.expand(n, *shape),
+        }
+
+    def img_step(self, state: Mapping[str, torch.Tensor], sample: bool = True) -> State:
+        """One action-free prior step ``p_phi(s_t | s_{t-1})`` (eq. 5's transition prior).
+
+        :param state: previous state with ``deter (N, D)`` and ``stoch (N, S, C)``.
+        :param sample: draw ``stoch`` (True) or take the mode (False); straight-through either way.
+        :return: prior state ``{"deter", "stoch", "logits"}`` of ``(N, ...)`` tensors.
+        """
+        deter = self._transition(state["stoch"], state["deter"])
+        logits = self.prior_logits(deter)
+        return {"deter": deter, "stoch": self._sample(logits, sample), "logits": logits}
+
+    def _reset(
+        self, state: Mapping[str, torch.Tensor] | None, n: int, is_first: torch.Tensor | None
+    ) -> State:
+        """:meth:`initial` where ``is_first`` is set (everywhere when ``state`` is ``None``)."""
+        if state is None:
+            return self.initial(n)
+        if is_first is None:
+            return dict(state)
+        initial = self.initial(n)
+        first = is_first.reshape(n).to(torch.bool)
+        return {
+            key: torch.where(first.reshape(n, *([1] * (initial[key].dim() - 1))), initial[key], state[key])
+            for key in ("deter", "stoch", "logits")
+            if key in state
+        }
+
+    def obs_step(
+        self,
+        state: Mapping[str, torch.Tensor] | None,
+        embed: torch.Tensor,
+        is_first: torch.Tensor | None = None,
+        sample: bool = True,
+    ) -> tuple[State, State]:
+        """One filtering step: prior from the previous state, posterior with ``embed``.
+
+        As the world model's ``RSSM.obs_step``: where ``is_first`` is set, the previous state is
+        replaced by :meth:`initial` before the transition.
+
+        :param state: previous state (``(N, ...)``; ``deter`` and ``stoch`` needed) or ``None``.
+        :param embed: ``(N, E)`` embedding of ``o_t`` (the world model's encoder output).
+        :param is_first: ``(N,)`` reset flags (bool or 0/1 float), or ``None``.
+        :param sample: sample the latents (True) or take their modes (False).
+        :return: ``(post, prior)``; ``post["deter"] is prior["deter"]``.
+        """
+        state = self._reset(state, embed.shape[0], is_first)
+        prior = self.img_step(state, sample)
+        logits = self._posterior_logits(prior["deter"], self.obs_out_embed(embed))
+        post = {"deter": prior["deter"], "stoch": self._sample(logits, sample), "logits": logits}
+        return post, prior
+
+    def observe(
+        self,
+        embed: torch.Tensor,
+        is_first: torch.Tensor,
+        state: Mapping[str, torch.Tensor] | None = None,
+        sample: bool = True,
+    ) -> tuple[State, State]:
+        """Filter whole sequences: :meth:`obs_step` over ``t = 0 .. T-1``.
+
+        The embedding projection runs once for all steps before the loop and the prior logits
+        once for all steps after it; the loop runs only the GRU and the posterior head. (The
+        prior's ``stoch`` sample is drawn after the loop: it is never fed back while filtering.)
+
+        :param embed: ``(B, T, E)`` embeddings of ``o_0 .. o_{T-1}``.
+        :param is_first: ``(B, T)`` reset flags.
+        :param state: state before ``t = 0`` (``(B, ...)``), or ``None`` for the initial state.
+        :param sample: sample the latents (True, training) or take their modes.
+        :return: ``(post, prior)`` dicts of ``(B, T, ...)`` tensors.
+        """
+        batch, length = embed.shape[:2]
+        if is_first.shape != (batch, length):
+            raise ValueError(
+                f"embed {tuple(embed.shape)} and is_first {tuple(is_first.shape)} must share (B, T)"
+            )
+        initial = self.initial(batch)
+        first_col = is_first.to(torch.bool)[:, :, None]
+        embed_proj = self.obs_out_embed(embed)  # (B, T, U)
+        if state is None:
+            deter, stoch = initial["deter"], initial["stoch"]
+        else:
+            deter, stoch = state["deter"], state["stoch"]
+        init_deter, init_stoch = initial["deter"], initial["stoch"]
+        deters, logits_list, stochs = [], [], []
+        for t in range(length):
+            reset = first_col[:, t]
+            deter = torch.where(reset, init_deter, deter)
+            stoch = torch.where(reset[..., None], init_stoch, stoch)
+            deter = self._transition(stoch, deter)
+            logits = self._posterior_logits(deter, embed_proj[:, t])
+            stoch = self._sample(logits, sample)
+            deters.append(deter)
+            logits_list.append(logits)
+            stochs.append(stoch)
+        deter_seq = torch.stack(deters, dim=1)
+        post = {
+            "deter": deter_seq,
+            "stoch": torch.stack(stochs, dim=1),
+            "logits": torch.stack(logits_list, dim=1),
+        }
+        prior_logits = self.prior_logits(deter_seq)
+        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
+        return post, prior
+
+    def imagine(self, start: Mapping[str, torch.Tensor], horizon: int, sample: bool = True) -> State:
+        """Preference rollout: ``horizon`` action-free prior steps from ``start`` (eq. 7-8).
+
+        ``s_hat_0 = start`` (typically the CRSPP posterior of each replayed row, flattened), then
+        ``s_hat_{tau+1} ~ p_phi(s | s_hat_tau)``. The layout matches the world model's imagined
+        trajectory of :func:`sb3_raif.raif.behavior.imagine` (time-major, start included), so
+        ``cos(traj_feat[tau], sg(get_feat(pref)[tau]))`` pairs the same ``tau``. Gradients are left
+        alone: the behaviour caller runs this under ``torch.no_grad()`` or
+        :func:`~sb3_raif.common.networks.frozen` and detaches the result (``sg(s_hat)``).
+
+        :param start: start states ``{"deter": (N, D), "stoch": (N, S, C), "logits": (N, S, C)}``.
+        :param horizon: H >= 0.
+        :param sample: sample the prior latents (True, as eq. 8's ``s_hat ~ p_phi``) or take modes.
+        :return: ``{"deter": (H+1, N, D), "stoch": (H+1, N, S, C), "logits": (H+1, N, S, C)}``.
+        """
+        if horizon < 0:
+            raise ValueError(f"horizon must be >= 0, got {horizon}")
+        if start["deter"].dim() != 2:
+            raise ValueError(
+                f"start states must be flattened to (N, ...), got deter {tuple(start['deter'].shape)}"
+            )
+        keys = ("deter", "stoch", "logits")
+        out: dict[str, list[torch.Tensor]] = {key: [start[key]] for key in keys}
+        state: Mapping[str, torch.Tensor] = start
+        for _ in range(horizon):
+            state = self.img_step(state, sample)
+            for key in keys:
+                out[key].append(state[key])
+        return {key: torch.stack(out[key]) for key in keys}
+
+    def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
+        return torch.cat([state["deter"], state["stoch"].flatten(-2)], dim=-1)
+
+    def preferred_feat(self, embed: torch.Tensor, is_first: torch.Tensor) -> torch.Tensor:
+        """Features of the posterior *mode* of observed sequences (goal images, Figure 3).
+
+        Decode them with the world model's decoder (``world_model.decoder(feat)``) to render the
+        preferred states. Gradients are not switched off here; wrap in ``torch.no_grad()`` for
+        rendering.
+
+        :param embed: ``(B, T, E)`` world-model encoder embeddings.
+        :param is_first: ``(B, T)`` reset flags.
+        :return: ``(B, T, F)``, ``F = WorldModel.feat_dim``.
+        """
+        post, _ = self.observe(embed, is_first, sample=False)
+        return self.get_feat(post)
+
+    # ------------------------------------------------------------------ loss
+    def loss(
+        self,
+        embed: torch.Tensor,
+        is_first: torch.Tensor,
+        wm_post: Mapping[str, torch.Tensor],
+        rho: torch.Tensor,
+        state: Mapping[str, torch.Tensor] | None = None,
+    ) -> tuple[torch.Tensor, State, dict[str, float]]:
+        """CRSPP loss of one ``B x T`` batch (eq. 5).
+
+        ``loss = KL_term + contrast_term`` with
+
+        * ``KL_term = sum_t [rho_t > 0] KLbal_t / max(1, #{rho_t > 0})``: the balanced KL with free
+          bits (dyn ``preset.kl_dyn`` with sg(posterior), rep ``preset.kl_rep`` with sg(prior),
+          each clipped at ``preset.free_bits`` per step, as the world model) averaged over the
+          *positive* steps only, and 0 when the batch has none. Normalising by the number of
+          positive steps (not by ``B*T``) keeps the term's scale independent of how many positive
+          steps a batch holds: batches alternate between the normal buffer (few or no positive
+          steps) and the positive buffer (many), and a ``B*T`` mean would make the KL's weight
+          against the contrast term (and the gradient scale the shared Adam sees) swing with that
+          fraction, e.g. a 5 % positive batch would train the preference prior 10x more weakly
+          than a 50 % one. The price: in a batch with a single positive step that step carries the
+          full KL weight (bounded by the free bits, which zero the gradient of well-fit steps).
+        * ``contrast_term = -contrast_scale * mean_{B,T}(rho_t * cos(feat(s_hat_t), sg(feat(s_t))))``
+          over all steps (``rho_t = 0`` steps contribute nothing); ``s_hat_t`` the CRSPP posterior
+          sample, ``s_t`` the world-model posterior sample. ``wm_post`` is detached here, so no
+          gradient reaches the world model through this term.
+
+        :param embed: ``(B, T, E)`` world-model encoder embeddings (gradients may flow into the
+            shared encoder).
+        :param is_first: ``(B, T)`` reset flags.
+        :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter`` and ``stoch``.
+        :param rho: ``(B, T)`` preference rates in ``[-1, 1]`` (``rho_t`` belongs to ``o_t``).
+        :param state: CRSPP state before ``t = 0``, or ``None``.
+        :return: ``(loss, post, metrics)``: scalar loss; CRSPP posterior states ``(B, T, ...)``
+            (attached; detach them as imagination starts); float metrics ``crspp/kl`` (the KL
+            term), ``crspp/contrast`` (the contrast term), ``crspp/loss``,
+            ``crspp/similarity_pos`` / ``crspp/similarity_neg`` (mean cosine on ``rho > 0`` /
+            ``rho < 0`` steps, nan if none), ``crspp/positive_fraction``, ``crspp/kl_raw`` (mean
+            unclipped ``KL(q || p)`` on positive steps, nan if none).
+        """
+        p = self.preset
+        rho = rho.to(embed.dtype)
+        if rho.shape != is_first.shape:
+            raise ValueError(f"rho {tuple(rho.shape)} and is_first {tuple(is_first.shape)} must be (B, T)")
+        post, prior = self.observe(embed, is_first, state)
+        # KL term of eq. 5, only where max(0, sgn rho_t) = 1.
+        kl_step, kl_raw = balanced_kl_per_step(
+            post["logits"], prior["logits"], self.unimix, p.free_bits, p.kl_dyn, p.kl_rep
+        )
+        pos = (rho > 0).to(embed.dtype)
+        neg = (rho < 0).to(embed.dtype)
+        n_pos = pos.sum()
+        kl_term = (kl_step * pos).sum() / n_pos.clamp(min=1.0)
+        # Contrast term of eq. 5: cos(s_hat_t, sg(s_t)) over concat(deter, flat one-hot stoch).
+        wm_feat = torch.cat([wm_post["deter"].detach(), wm_post["stoch"].detach().flatten(-2)], dim=-1)
+        cos = F.cosine_similarity(self.get_feat(post), wm_feat, dim=-1, eps=1e-8)  # (B, T)
+        contrast_term = -p.contrast_scale * (rho * cos).mean()
+        loss = kl_term + contrast_term
+        with torch.no_grad():
+            cos_sg = cos.detach()
+            # 0 / 0 = nan when a batch has no step of that sign (no host sync needed).
+            terms = {
+                "kl": kl_term.detach(),
+                "contrast": contrast_term.detach(),
+                "loss": loss.detach(),
+                "similarity_pos": (cos_sg * pos).sum() / n_pos,
+                "similarity_neg": (cos_sg * neg).sum() / neg.sum(),
+                "positive_fraction": pos.mean(),
+                "kl_raw": (kl_raw * pos).sum() / n_pos,
+            }
+        metrics = tensors_to_floats({f"crspp/{k}": v for k, v in terms.items()})
+        return loss, post, metrics

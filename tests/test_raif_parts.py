@@ -1,0 +1,99 @@
+"""The R-AIF parts inside RAIF: switches, self-revision during learn(), M+ sampling, logs."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from stable_baselines3.common.logger import configure
+
+import sb3_raif  # noqa: F401
+from sb3_raif import RAIF
+
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+FAST = dict(preset="debug", learning_starts=64, train_ratio=32, buffer_size=5_000, seed=0)
+
+
+class Pumping(gym.ActionWrapper):
+    """Replaces the agent's action by the energy-pumping controller: every episode succeeds."""
+
+    def action(self, action):
+        velocity = self.env.unwrapped.state[1]
+        return np.array([1.0 if velocity >= 0 else -1.0], np.float32)
+
+
+def learn(steps, env=ENV_ID, **kwargs):
+    model = RAIF("MultiCamPolicy", env, **{**FAST, **kwargs})
+    model.set_logger(configure(None, ["csv"]))
+    model.learn(steps)
+    return model
+
+
+def logged(model):
+    return set(model.logger.name_to_value)
+
+
+def test_all_parts_on_by_default_and_logged():
+    model = learn(200, env=Pumping(gym.make(ENV_ID)))
+    policy = model.policy
+    assert policy.crspp is not None and policy.info_gain is not None and policy.use_actor_refresh
+    keys = logged(model)
+    for key in (
+        "crspp/kl",
+        "crspp/similarity_pos",
+        "ig/nll",
+        "behavior/info_gain",
+        "behavior/preference_similarity",
+        "behavior/actor_refresh_loss",
+        "train/positive_fraction",
+        "train/rho_mean",
+    ):
+        assert key in keys, key
+
+
+def test_successful_episodes_reach_the_positive_buffer_and_are_sampled():
+    model = learn(600, env=Pumping(gym.make(ENV_ID)))
+    buffer = model.replay_buffer
+    revision = model.self_revision_callback
+    assert revision.episodes >= 3 and revision.successful_episodes == revision.episodes
+    assert buffer.positive_episodes == revision.episodes
+    assert buffer.positive.size() > 0
+    # Labels: the rows of M carry positive rates near the goal, and M+ was sampled.
+    assert buffer.extras["rho"].max() == 1.0
+    assert model.logger.name_to_value["train/positive_fraction"] > 0
+
+
+def test_failed_episodes_stay_out_of_the_positive_buffer():
+    model = learn(250)  # random actions: mountain car is not solved by chance in 100 steps
+    assert model.replay_buffer.positive.size() == 0
+    assert model.replay_buffer.extras["rho"].min() == -1.0
+    keys = logged(model)
+    assert "crspp/similarity_neg" in keys, "failed episodes give negative steps"
+    assert "crspp/similarity_pos" not in keys, "no positive step: not measured (nan is not logged)"
+
+
+@pytest.mark.parametrize(
+    "switch, absent, attribute",
+    [
+        ("use_crspp", ("crspp/kl", "behavior/preference_similarity"), "crspp"),
+        ("use_ig", ("ig/nll", "behavior/info_gain"), "info_gain"),
+        ("use_actor_refresh", ("behavior/actor_refresh_loss",), None),
+        ("use_positive_buffer", ("train/positive_fraction",), None),
+    ],
+)
+def test_each_switch_removes_its_term(switch, absent, attribute):
+    model = learn(120, env=Pumping(gym.make(ENV_ID)), **{switch: False})
+    keys = logged(model)
+    for key in absent:
+        assert key not in keys, key
+    if attribute is not None:
+        assert getattr(model.policy, attribute) is None, "the part is not even built"
+    if switch == "use_positive_buffer":
+        assert model.replay_buffer.positive.size() == 0
+
+
+def test_dreamer_baseline_has_no_r_aif_parts():
+    model = learn(120, use_crspp=False, use_ig=False, use_actor_refresh=False, use_positive_buffer=False)
+    keys = logged(model)
+    assert not any(k.startswith(("crspp/", "ig/")) for k in keys)
+    assert model.self_revision_callback is None
+    names = model.policy.optimizer_names()
+    assert "info_gain_optimizer" not in names
