@@ -97,3 +97,33 @@ def test_dreamer_baseline_has_no_r_aif_parts():
     assert model.self_revision_callback is None
     names = model.policy.optimizer_names()
     assert "info_gain_optimizer" not in names
+
+
+def test_preferred_images_one_per_step_and_camera():
+    model = RAIF("MultiCamPolicy", ENV_ID, **FAST)
+    env = gym.make(ENV_ID)
+    obs, _ = env.reset(seed=0)
+    frames = [obs]
+    for _ in range(5):
+        obs, *_ = env.step(env.action_space.sample())
+        frames.append(obs)
+    images = model.preferred_images(np.stack(frames))
+    assert set(images) == {"image"}
+    assert images["image"].shape == (6, 64, 64, 3) and images["image"].dtype == np.uint8
+    baseline = RAIF("MultiCamPolicy", ENV_ID, use_crspp=False, **FAST)
+    with pytest.raises(ValueError, match="use_crspp=False"):
+        baseline.preferred_images(np.stack(frames))
+
+
+def test_preferred_images_for_several_cameras():
+    from gymnasium.wrappers import TimeLimit
+
+    from sb3_raif.envs import make_metaworld
+
+    env = TimeLimit(make_metaworld("reach", image_size=32), 20)
+    model = RAIF("MultiCamPolicy", env, **FAST)
+    obs, _ = env.reset(seed=0)
+    seq = {k: np.stack([v, v, v]) for k, v in obs.items()}
+    images = model.preferred_images(seq, episode_start=np.array([True, False, False]))
+    assert set(images) == {"cam0", "cam1", "cam2"}
+    assert all(img.shape == (3, 32, 32, 3) for img in images.values())
