@@ -50,7 +50,7 @@ def test_all_parts_on_by_default_and_logged():
 
 
 def test_successful_episodes_reach_the_positive_buffer_and_are_sampled():
-    model = learn(600, env=Pumping(gym.make(ENV_ID)))
+    model = learn(2000, env=Pumping(gym.make(ENV_ID)), train_ratio=8)
     buffer = model.replay_buffer
     revision = model.self_revision_callback
     assert revision.episodes >= 3 and revision.successful_episodes == revision.episodes
@@ -127,3 +127,25 @@ def test_preferred_images_for_several_cameras():
     images = model.preferred_images(seq, episode_start=np.array([True, False, False]))
     assert set(images) == {"cam0", "cam1", "cam2"}
     assert all(img.shape == (3, 32, 32, 3) for img in images.values())
+
+
+def test_self_revision_labels_episodes_of_every_env():
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    env = DummyVecEnv([lambda: Pumping(gym.make(ENV_ID))] * 2)
+    model = learn(300, env=env, train_ratio=4)
+    revision = model.self_revision_callback
+    ends = [len(model.replay_buffer.last_episode_rows(i)) for i in range(2)]
+    assert all(n > 0 for n in ends), "both envs finished episodes"
+    assert revision.episodes == model.replay_buffer.positive_episodes >= 4
+    for i in range(2):
+        rows = model.replay_buffer.last_episode_rows(i)
+        assert model.replay_buffer.get_extra(i, rows, "rho")[-1] == 1.0
+
+
+def test_preset_fields_through_policy_kwargs():
+    model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deter=48, imagination_horizon=2), **FAST)
+    assert model.policy.preset.deter == 48 and model.imagination_horizon == 2
+    assert model.policy.world_model.rssm.deter_size == 48
+    with pytest.raises(ValueError, match="deter"):
+        RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deterr=48), **FAST)
