@@ -36,7 +36,7 @@ format: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m sb3_raif.envs.showcase --out demo_output/env_contact_sheet.png
-	OMP_NUM_THREADS=1 $(BIN)/python -m sb3_raif.envs.bench
+	$(BIN)/python -m sb3_raif.demo --out demo_output
 
 bench: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m sb3_raif.envs.bench --all

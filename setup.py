@@ -14,7 +14,7 @@ extras = {
     "robotics": ["gymnasium-robotics>=1.4.2"],
     "zoo": ["rl-zoo3>=2.9.2"],
     "distributed": ["ray[tune]>=2.40"],
-    "data": ["minari>=0.5.0"],
+    "data": ["minari[hdf5]>=0.5.0"],
     "test": ["pytest>=8", "pytest-xdist", "hypothesis", "ruff", "pytest-timeout"],
 }
 extras["all"] = sorted({req for name, reqs in extras.items() if name != "test" for req in reqs})

@@ -16,9 +16,10 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.save_util import load_from_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.vec_env import VecTransposeImage
 
 from sb3_raif.common.buffers import SequenceReplayBuffer
-from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback
+from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback, label_episode
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
@@ -62,6 +63,9 @@ class RAIF(OffPolicyAlgorithm):
     :param use_positive_buffer: the positive replay buffer M+, sampled on every other update
     :param success_discount: alpha of the self-revision (Algorithm 1; 0.4)
     :param failure_decay: beta of the self-revision (0.3)
+    :param expert_data: seed imitation data loaded into the buffers before training: a local Minari
+        dataset id or path (see ``python -m sb3_raif.experts collect``); its steps are flagged as
+        expert steps, self-revised per episode, and its successful episodes also go to M+
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
@@ -103,6 +107,7 @@ class RAIF(OffPolicyAlgorithm):
         use_positive_buffer: bool = True,
         success_discount: float = 0.4,
         failure_decay: float = 0.3,
+        expert_data: str | None = None,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -156,12 +161,15 @@ class RAIF(OffPolicyAlgorithm):
         self.use_positive_buffer = use_positive_buffer
         self.success_discount = success_discount
         self.failure_decay = failure_decay
+        self.expert_data = expert_data
         self._requested_batch_size = batch_size
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
         self.self_revision_callback: SelfRevisionCallback | None = None
         if _init_setup_model:
             self._setup_model()
+            if expert_data is not None:
+                self.load_expert_data(expert_data)
 
     # ----------------------------------------------------------------- setup
     def _resolve_preset(self) -> Preset:
@@ -207,6 +215,71 @@ class RAIF(OffPolicyAlgorithm):
             )
         super()._setup_model()
         self._n_updates_done = getattr(self, "_n_updates_done", 0)
+
+    def load_expert_data(self, dataset: str) -> dict[str, int]:
+        """Put the episodes of a seed dataset into the replay buffer(s).
+
+        Each episode enters M in row format with ``is_expert`` on the rows whose action the expert
+        took and ``is_success`` on the rows a step reached, is labelled by the self-revision
+        (Algorithm 1), and goes to M+ too when it has a success step (and the positive buffer is on).
+
+        :param dataset: a local Minari dataset id or a path to one
+        :return: counts: ``episodes``, ``successful``, ``steps``
+        :raises ValueError: the dataset's spaces do not match the env's (the message names the mismatch)
+        """
+        from sb3_raif.experts.dataset import load_episodes
+
+        env_space = self.observation_space
+        if isinstance(self.env, VecTransposeImage):
+            env_space = self.env.venv.observation_space  # the dataset holds HWC images as the env gives them
+        episodes = load_episodes(dataset, observation_space=env_space, action_space=self.action_space)
+        counts = {"episodes": 0, "successful": 0, "steps": 0}
+        for episode in episodes:
+            rows = self.replay_buffer.add_episode(self._episode_rows(episode), env_index=0)
+            success = label_episode(
+                self.replay_buffer, 0, rows, alpha=self.success_discount, beta=self.failure_decay
+            )
+            if success and self.use_positive_buffer:
+                self.replay_buffer.add_positive(0, rows)
+            counts["episodes"] += 1
+            counts["successful"] += int(success)
+            counts["steps"] += len(episode["actions"])
+        if self.verbose >= 1:
+            print(
+                f"expert data {dataset}: {counts['episodes']} episodes ({counts['successful']} successful), "
+                f"{counts['steps']} steps"
+            )
+        return counts
+
+    def _episode_rows(self, episode: dict[str, Any]) -> dict[str, Any]:
+        """A dataset episode (``L`` steps, ``L + 1`` observations) in the buffer's row format."""
+        length = len(episode["actions"])
+        obs = episode["observations"]
+        if isinstance(self.env, VecTransposeImage):
+            # The buffer holds what the (transposed) VecEnv gives: CHW images.
+            if isinstance(obs, dict):
+                obs = {k: self._to_chw(k, v) for k, v in obs.items()}
+            else:
+                obs = self._to_chw(None, obs)
+        actions = np.asarray(episode["actions"], dtype=np.float32).reshape(length, -1)
+        scaled = np.clip(self.policy.scale_action(actions), -1.0, 1.0)
+        row_action = np.concatenate([np.zeros((1, scaled.shape[1]), np.float32), scaled])
+        terminal = np.zeros(length + 1, bool)
+        terminal[-1] = bool(episode["terminations"][-1]) if length else False
+        return {
+            "obs": obs,
+            "action": row_action,
+            "reward": np.concatenate([[0.0], np.asarray(episode["rewards"], np.float32)]),
+            "is_terminal": terminal,
+            "is_expert": np.append(np.asarray(episode["is_expert"], np.float32), 0.0),
+            "is_success": np.concatenate([[0.0], np.asarray(episode["is_success"], np.float32)]),
+        }
+
+    def _to_chw(self, key: str | None, images: np.ndarray) -> np.ndarray:
+        space = self.observation_space[key] if key is not None else self.observation_space
+        if images.ndim == 4 and images.shape[1:] != space.shape:
+            return np.ascontiguousarray(images.transpose(0, 3, 1, 2))
+        return images
 
     def _excluded_save_params(self) -> list[str]:
         return [

@@ -1,0 +1,147 @@
+"""The main job end to end: expert, seed data, R-AIF on pixel mountain car, table and pictures.
+
+Usage: ``python -m sb3_raif.demo [--out demo_output] [--steps N] [--preset tiny]`` (``make demo``).
+
+1. the PPO expert on the mountain-car state twin (``experts/``; trained once, then reused),
+2. about 1,000 steps of its episodes recorded from pixels as a Minari dataset (reused),
+3. RAIF (all R-AIF parts on) trained on ``sb3_raif/PixelMountainCar-v0`` from that seed data, with a
+   per-episode CSV (reused when the saved model has finished its budget),
+4. the ACR / R-S / SR table, a learning-curve PNG and a goal-image strip (observations above, the
+   agent's preferred images, decoded from CRSPP, below).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+PIXEL_ID = "sb3_raif/PixelMountainCar-v0"
+STATE_ID = "sb3_raif/PixelMountainCar-State-v0"
+DATASET_ID = "sb3_raif/mountain-car-expert-v0"
+#: RAIF's default budget: about 25 minutes of training on 2 CPU cores with the tiny preset.
+DEFAULT_STEPS = 10_000
+MIN_EXPERT_SUCCESS = 0.5
+
+
+def _expert(out: Path, seed: int) -> str:
+    """The mountain-car expert to collect with: the PPO expert, trained when missing."""
+    from sb3_raif.experts import expert_dir, read_expert_info
+    from sb3_raif.experts.train import train_expert
+
+    folder = expert_dir(STATE_ID, "ppo")
+    info_file = folder / "expert.json"
+    if info_file.exists():
+        info = read_expert_info(folder)
+        print(f"[1/4] reusing the PPO expert in {folder} (success rate {info.get('success_rate')})")
+    else:
+        print(f"[1/4] training the PPO expert on {STATE_ID} (saved in {folder})")
+        info = train_expert(STATE_ID, "ppo", seed=seed, progress=True, verbose=0)
+        print(f"      success rate {info.get('success_rate')}")
+    if float(info.get("success_rate", 0.0)) < MIN_EXPERT_SUCCESS:
+        print("      the PPO expert solves too few episodes; collecting with the energy-pumping heuristic")
+        return "heuristic"
+    return str(folder)
+
+
+def _dataset(expert: str, steps: int, seed: int) -> str:
+    from sb3_raif.experts.collect import collect_dataset
+    from sb3_raif.experts.dataset import list_datasets
+
+    if DATASET_ID in list_datasets():
+        print(f"[2/4] reusing the seed dataset {DATASET_ID}")
+        return DATASET_ID
+    print(f"[2/4] recording {steps} expert steps from pixels into the Minari dataset {DATASET_ID}")
+    collect_dataset(PIXEL_ID, expert, steps, DATASET_ID, seed=seed, progress=True)
+    return DATASET_ID
+
+
+def _train(out: Path, dataset: str, steps: int, preset: str, seed: int):
+    import gymnasium as gym
+
+    from sb3_raif import RAIF
+    from sb3_raif.common.metrics_callback import EpisodeMetricsCallback
+
+    model_path, state_path = out / "raif_mountain_car.zip", out / "raif_mountain_car.json"
+    csv_path = out / "raif" / f"seed{seed}" / "episodes.csv"
+    env = gym.make(PIXEL_ID)
+    if model_path.exists() and state_path.exists():
+        done = json.loads(state_path.read_text())
+        if done.get("steps") == steps and done.get("preset") == preset:
+            print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
+            return RAIF.load(model_path, env=env), csv_path
+    print(f"[3/4] training RAIF ({preset}) on {PIXEL_ID} for {steps} env steps from the seed data")
+    if csv_path.exists():
+        csv_path.unlink()  # a new run: the CSV must describe this run only
+    csv_path.parent.mkdir(parents=True, exist_ok=True)
+    model = RAIF("MultiCamPolicy", env, preset=preset, expert_data=dataset, seed=seed, verbose=0)
+    start = time.time()
+    model.learn(steps, callback=EpisodeMetricsCallback(csv_path, env_id=PIXEL_ID), progress_bar=True)
+    model.save(model_path)
+    state_path.write_text(
+        json.dumps({"steps": steps, "preset": preset, "seed": seed, "seconds": round(time.time() - start)})
+    )
+    return model, csv_path
+
+
+def _report(out: Path, csv_path: Path) -> None:
+    from sb3_raif.report import format_table, plot_learning_curves, summarize
+
+    groups = OrderedDict([("R-AIF (tiny)", [csv_path])])
+    print("[4/4] results over the last 100 training episodes")
+    print(format_table(summarize(groups)))
+    print(f"      learning curve: {plot_learning_curves(groups, out / 'learning_curve.png')}")
+
+
+def goal_image_strip(model, dataset: str, path: Path, frames: int = 10) -> Path:
+    """Observations of a seed episode (top) and the agent's preferred images for them (bottom)."""
+    import cv2
+
+    from sb3_raif.experts.dataset import load_episodes
+
+    episode = load_episodes(dataset)[0]
+    obs = episode["observations"]
+    goals = model.preferred_images(obs)
+    key = next(iter(goals))
+    seen = obs if not isinstance(obs, dict) else obs[key]
+    idx = np.linspace(0, len(seen) - 1, min(frames, len(seen))).round().astype(int)
+    scale = 2
+    top = np.concatenate([seen[i] for i in idx], axis=1)
+    bottom = np.concatenate([goals[key][i] for i in idx], axis=1)
+    strip = np.concatenate([top, bottom], axis=0)
+    strip = cv2.resize(strip, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), strip[..., ::-1])
+    return path
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--out", default="demo_output", help="folder for the model, CSV and pictures")
+    parser.add_argument("--steps", type=int, default=int(os.environ.get("DEMO_STEPS", DEFAULT_STEPS)))
+    parser.add_argument("--seed-steps", type=int, default=1000, help="expert steps in the seed dataset")
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    # Seed data lives next to the demo's other outputs unless the user keeps datasets elsewhere.
+    os.environ.setdefault("MINARI_DATASETS_PATH", str((out / "datasets").resolve()))
+    start = time.time()
+    expert = _expert(out, args.seed)
+    dataset = _dataset(expert, args.seed_steps, args.seed)
+    model, csv_path = _train(out, dataset, args.steps, args.preset, args.seed)
+    _report(out, csv_path)
+    print(f"      goal images: {goal_image_strip(model, dataset, out / 'goal_images.png')}")
+    print(f"demo finished in {time.time() - start:.0f} s")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,272 @@
+"""The paper's table and learning curves from per-episode CSVs (``python -m sb3_raif.report``).
+
+Reads the CSVs that :class:`~sb3_raif.common.metrics_callback.EpisodeMetricsCallback` writes (columns
+``episode, return, length, success, env_steps, env_index, wall_time``), one CSV per seed, grouped into
+runs (an algorithm on an env), and
+
+* prints the table of section 4 / Table 2: ACR, R-S and SR over the last ``window`` (100) episodes of
+  each seed, as mean +- std over the seeds (population std; 0 for one seed), and writes it to
+  ``<out>/table.md`` and ``<out>/table.csv``;
+* writes ``<out>/learning_curves.png``: the moving average (``--smooth`` episodes) of the return
+  against env steps, one line per group, the mean over seeds with a band of +- one std.
+
+Grouping: ``--label`` names the groups (once: every input is one group; once per input: one group each);
+``NAME=PATH`` names one input; otherwise a directory input is one group named after it (every
+``*.csv`` episode file under it is one seed), and a CSV file input belongs to the group named after
+its folder, with a trailing seed part (``seed0``, ``_1``, ``-s2``, ...) dropped, or after the folder
+above when the folder is only a seed name.
+
+R-S needs the per-step reward offset: ``--offset``, else the ``offset`` of the CSV's ``.meta.json``
+(written by the callback), else the suite's default from the names in the path.
+
+Example::
+
+    python -m sb3_raif.report logs/raif_mc logs/dreamer_mc --out reports/mc
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import re
+import sys
+import warnings
+from collections import OrderedDict
+from pathlib import Path
+
+import numpy as np
+
+from sb3_raif.common.metrics import average_cumulative_reward, relative_stability, success_rate
+from sb3_raif.common.metrics_callback import default_offset, read_episodes_csv
+
+__all__ = ["collect_runs", "learning_curve", "main", "plot_learning_curves", "seed_metrics", "summarize"]
+
+_SEED_SUFFIX = re.compile(r"[_-](seed|s|run)?[_-]?\d+$", re.IGNORECASE)  # not "-v0"
+_SEED_NAME = re.compile(r"^(seed|s|run)?[_-]?\d+$", re.IGNORECASE)
+_SUITE_HINTS = {
+    "mountaincar": "sb3_raif/PixelMountainCar-v0",
+    "mountain_car": "sb3_raif/PixelMountainCar-v0",
+    "mountain-car": "sb3_raif/PixelMountainCar-v0",
+    "metaworld": "sb3_raif/MetaWorld-reach-v0",
+    "robosuite": "sb3_raif/Robosuite-Door-v0",
+}
+
+
+def _is_episode_csv(path: Path) -> bool:
+    try:
+        with open(path) as f:
+            header = f.readline().strip().split(",")
+    except (OSError, UnicodeDecodeError):
+        return False
+    return {"return", "length", "success", "env_steps"} <= set(header)
+
+
+def _group_name_of_csv(path: Path) -> str:
+    folder = path.parent.resolve()
+    if _SEED_NAME.match(folder.name) and folder.parent.name:
+        return folder.parent.name
+    stripped = _SEED_SUFFIX.sub("", folder.name)
+    return stripped or folder.name
+
+
+def collect_runs(inputs: list[str], labels: list[str] | None = None) -> OrderedDict[str, list[Path]]:
+    """Map group name -> the episode CSVs (one per seed) of the inputs (see the module docstring)."""
+    if labels and len(labels) not in (1, len(inputs)):
+        raise ValueError(f"--label: give one label, or one per input ({len(inputs)}), not {len(labels)}")
+    groups: OrderedDict[str, list[Path]] = OrderedDict()
+    for i, item in enumerate(inputs):
+        name = None
+        if "=" in item and not os.path.exists(item):
+            name, item = item.split("=", 1)
+        path = Path(item)
+        if not path.exists():
+            raise FileNotFoundError(f"no such file or directory: {path}")
+        if path.is_dir():
+            csvs = sorted(p for p in path.rglob("*.csv") if _is_episode_csv(p))
+            if not csvs:
+                raise FileNotFoundError(
+                    f"no episode CSV (columns return, length, success, env_steps) under {path}"
+                )
+            default = path.resolve().name
+        else:
+            if not _is_episode_csv(path):
+                raise ValueError(
+                    f"{path} is not an episode CSV (needs columns return, length, success, env_steps)"
+                )
+            csvs = [path]
+            default = _group_name_of_csv(path)
+        if labels:
+            name = labels[0] if len(labels) == 1 else labels[i]
+        groups.setdefault(name or default, []).extend(csvs)
+    return groups
+
+
+def _offset_for(csv: Path, offset: float | None) -> float:
+    if offset is not None:
+        return offset
+    meta = csv.with_name(csv.stem + ".meta.json")
+    if meta.exists():
+        data = json.loads(meta.read_text())
+        if data.get("offset") is not None:
+            return float(data["offset"])
+        if default_offset(data.get("env_id")) is not None:
+            return float(default_offset(data["env_id"]))
+    text = str(csv.resolve()).lower()
+    for hint, env_id in _SUITE_HINTS.items():
+        if hint in text:
+            return float(default_offset(env_id))
+    raise ValueError(
+        f"cannot tell the relative-stability offset of {csv}: no {meta.name} with an offset, no suite name "
+        f"in its path; pass --offset"
+    )
+
+
+def seed_metrics(episodes: dict[str, np.ndarray], offset: float, window: int = 100) -> dict[str, float]:
+    """ACR, R-S and SR of one seed's episodes over the last ``window`` episodes."""
+    return {
+        "acr": average_cumulative_reward(episodes["return"], window),
+        "rs": relative_stability(episodes["return"], episodes["length"], offset, window),
+        "sr": success_rate(episodes["success"], window),
+        "episodes": len(episodes["return"]),
+        "env_steps": int(episodes["env_steps"].max()) if len(episodes["env_steps"]) else 0,
+    }
+
+
+def summarize(
+    groups: OrderedDict[str, list[Path]], window: int = 100, offset: float | None = None
+) -> list[dict]:
+    """One row per group: mean and std over seeds of ACR, R-S and SR, plus the per-seed values."""
+    rows = []
+    for name, csvs in groups.items():
+        per_seed = [seed_metrics(read_episodes_csv(c), _offset_for(c, offset), window) for c in csvs]
+        row: dict = {"group": name, "seeds": len(per_seed), "per_seed": per_seed}
+        for key in ("acr", "rs", "sr"):
+            values = np.array([s[key] for s in per_seed], dtype=np.float64)
+            row[key] = float(np.mean(values))
+            row[f"{key}_std"] = float(np.std(values))
+        row["episodes"] = int(np.mean([s["episodes"] for s in per_seed]))
+        row["env_steps"] = int(np.mean([s["env_steps"] for s in per_seed]))
+        rows.append(row)
+    return rows
+
+
+def format_table(rows: list[dict], window: int = 100) -> str:
+    """The table as Markdown: ACR, R-S and SR, mean +- std over seeds."""
+    lines = [
+        "| run | ACR | R-S | SR | seeds | episodes | env steps |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['group']} | {r['acr']:.2f} ± {r['acr_std']:.2f} | {r['rs']:.3f} ± {r['rs_std']:.3f} | "
+            f"{r['sr']:.2f} ± {r['sr_std']:.2f} | {r['seeds']} | {r['episodes']} | {r['env_steps']} |"
+        )
+    lines.append("")
+    lines.append(
+        f"Over the last {window} episodes of each seed; mean ± std over seeds. R-S: lower is better."
+    )
+    return "\n".join(lines)
+
+
+def learning_curve(episodes: dict[str, np.ndarray], smooth: int = 100) -> tuple[np.ndarray, np.ndarray]:
+    """Env steps at each episode end and the trailing moving average of the return (``smooth`` episodes)."""
+    returns = np.asarray(episodes["return"], dtype=np.float64)
+    steps = np.asarray(episodes["env_steps"], dtype=np.float64)
+    order = np.argsort(steps, kind="stable")
+    returns, steps = returns[order], steps[order]
+    csum = np.concatenate([[0.0], np.cumsum(returns)])
+    idx = np.arange(1, len(returns) + 1)
+    start = np.maximum(0, idx - smooth)
+    return steps, (csum[idx] - csum[start]) / (idx - start)
+
+
+def plot_learning_curves(
+    groups: OrderedDict[str, list[Path]], path: str | os.PathLike, smooth: int = 100, points: int = 200
+) -> Path:
+    """Moving-average return vs env steps, one line per group (mean over seeds, band +- one std)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for name, csvs in groups.items():
+        curves = [learning_curve(read_episodes_csv(c), smooth) for c in csvs]
+        curves = [(x, y) for x, y in curves if len(x)]
+        if not curves:
+            continue
+        end = max(x[-1] for x, _ in curves)
+        begin = min(x[0] for x, _ in curves)
+        grid = np.linspace(begin, end, points) if end > begin else np.array([end])
+        # Each seed counts only within the steps it covers.
+        ys = np.array(
+            [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
+        )
+        with warnings.catch_warnings():  # grid points no seed covers: 'mean of empty slice'
+            warnings.simplefilter("ignore", category=RuntimeWarning)
+            mean, std = np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
+        line = ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
+        if len(curves) > 1:
+            ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel(f"episode return ({smooth}-episode moving average)")
+    ax.grid(alpha=0.3)
+    ax.legend(loc="best", fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_raif.report", description=__doc__.split("\n")[0])
+    parser.add_argument("inputs", nargs="+", help="run directories or episode CSVs (NAME=PATH names a group)")
+    parser.add_argument(
+        "--out", default="report", help="output folder for table.md, table.csv, learning_curves.png"
+    )
+    parser.add_argument("--label", action="append", default=None, help="group name (once, or once per input)")
+    parser.add_argument("--window", type=int, default=100, help="episodes the metrics average over (100)")
+    parser.add_argument("--smooth", type=int, default=100, help="moving-average window of the curves (100)")
+    parser.add_argument(
+        "--offset", type=float, default=None, help="R-S reward offset per step (default: from the run)"
+    )
+    args = parser.parse_args(argv)
+    try:
+        groups = collect_runs(args.inputs, args.label)
+        rows = summarize(groups, args.window, args.offset)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    table = format_table(rows, args.window)
+    print(table)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(table + "\n")
+    with open(out / "table.csv", "w", newline="") as f:
+        columns = (
+            "group",
+            "seeds",
+            "acr",
+            "acr_std",
+            "rs",
+            "rs_std",
+            "sr",
+            "sr_std",
+            "episodes",
+            "env_steps",
+        )
+        writer = csv.writer(f)
+        writer.writerow(columns)
+        for r in rows:
+            writer.writerow([r[c] for c in columns])
+    png = plot_learning_curves(groups, out / "learning_curves.png", smooth=args.smooth)
+    print(f"wrote {out / 'table.md'}, {out / 'table.csv'} and {png}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,70 @@
+# SAC experts on the state twins (rl-zoo3 hyperparameter format: one block per env id, else `default`).
+# Read by `python -m sb3_raif.experts train --algo sac` through rl_zoo3's ExperimentManager.
+# Measured costs: docs/experts.md.
+
+# Used for any env id without its own block (rl-zoo3's MuJoCo-style SAC).
+default:
+  n_timesteps: !!float 1e6
+  policy: 'MlpPolicy'
+  learning_starts: 10000
+
+# rl-zoo3's tuned MountainCarContinuous-v0 settings (gSDE), on the 100-step state twin: 100% success
+# at 50k steps (seed 0, 293 s of training here).
+sb3_raif/PixelMountainCar-State-v0:
+  n_timesteps: !!float 5e4
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  buffer_size: 50000
+  batch_size: 512
+  ent_coef: 0.1
+  train_freq: 32
+  gradient_steps: 32
+  gamma: 0.9999
+  tau: 0.01
+  learning_starts: 0
+  use_sde: True
+  policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], use_expln=True)"
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+
+# robosuite (Panda, OSC_POSE, 500 agent steps at 20 Hz) with robosuite's shaped reward, as in the
+# paper's SAC experts. One env; robosuite's state env steps at about 180 steps/s on this CPU and
+# SAC with these settings at about 50 steps/s: 300k steps take about 100 min (not trained here).
+sb3_raif/Robosuite-Door-State-v0: &robosuite
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  learning_starts: 3300
+  train_freq: 1
+  gradient_steps: 1
+  policy_kwargs: "dict(net_arch=[256, 256])"
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+sb3_raif/Robosuite-Lift-State-v0: *robosuite
+
+# Meta-World state twins.
+sb3_raif/MetaWorld-button-press-State-v0: &metaworld
+  n_timesteps: !!float 3e5
+  policy: 'MlpPolicy'
+  learning_rate: !!float 3e-4
+  buffer_size: 300000
+  batch_size: 256
+  gamma: 0.99
+  tau: 0.005
+  learning_starts: 5000
+  policy_kwargs: "dict(net_arch=[256, 256])"
+  monitor_kwargs: "dict(info_keywords=('is_success',))"
+sb3_raif/MetaWorld-drawer-close-State-v0: *metaworld
+sb3_raif/MetaWorld-window-open-State-v0: *metaworld
+sb3_raif/MetaWorld-handle-pull-State-v0: *metaworld
+sb3_raif/MetaWorld-door-close-State-v0: *metaworld
+sb3_raif/MetaWorld-door-open-State-v0: *metaworld
+sb3_raif/MetaWorld-reach-State-v0: *metaworld
+sb3_raif/MetaWorld-pick-place-State-v0: *metaworld
+sb3_raif/MetaWorld-push-State-v0: *metaworld
+sb3_raif/MetaWorld-soccer-State-v0: *metaworld
+sb3_raif/MetaWorld-plate-slide-State-v0: *metaworld
+sb3_raif/MetaWorld-disassemble-State-v0: *metaworld
+sb3_raif/MetaWorld-lever-pull-State-v0: *metaworld
