@@ -36,10 +36,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from sb3_raif.common.distributions import OneHotDist, unimix_probs
+from sb3_raif.common.distributions import unimix_probs
 from sb3_raif.common.networks import LayerNormGRUCell
 from sb3_raif.common.presets import Preset
-from sb3_raif.raif.world_model import sample_onehot, tensors_to_floats
+from sb3_raif.raif.world_model import LatentStateModel, tensors_to_floats
 
 __all__ = ["CRSPP", "balanced_kl_per_step"]
 
@@ -81,7 +81,7 @@ def balanced_kl_per_step(
     return loss, dyn_raw.detach()
 
 
-class CRSPP(nn.Module):
+class CRSPP(LatentStateModel):
     """Action-free RSSM prior preference model (eq. 5), sized like the world model's RSSM.
 
     * transition / prior ``p_phi(s_t | s_{t-1})``: ``x = SiLU(LN(W_s s_{t-1}))``,
@@ -89,8 +89,8 @@ class CRSPP(nn.Module):
       without the action input);
     * posterior ``q_phi(s_t | o_t)``: ``logits = W_q SiLU(LN(W_h h_t + W_e embed_t))``.
 
-    The initial state follows ``preset.rssm_initial`` as in the world model (``"learned"``:
-    ``deter = tanh(w)``, ``stoch`` = mode of its prior; ``"zeros"``).
+    Heads, initial state (``preset.rssm_initial``) and feature are the world model's
+    (:class:`~sb3_raif.raif.world_model.LatentStateModel`), with parameters of its own.
 
     :param embed_dim: size E of the (shared) encoder embedding, ``WorldModel.encoder.out_dim``.
     :param preset: sizes and constants (``deter``, ``stoch``, ``classes``, ``rssm_units``,
@@ -98,83 +98,21 @@ class CRSPP(nn.Module):
     """
 
     def __init__(self, embed_dim: int, preset: Preset) -> None:
-        super().__init__()
-        self.preset = preset
-        self.embed_dim = int(embed_dim)
-        self.deter_size = preset.deter
-        self.stoch = preset.stoch
-        self.classes = preset.classes
-        self.unimix = preset.unimix
+        super().__init__(embed_dim, preset)
         units, eps = preset.rssm_units, preset.norm_eps
-        flat = preset.stoch * preset.classes
         # prior path (img_step): no action input
         self.img_in = nn.Sequential(
-            nn.Linear(flat, units, bias=False), nn.LayerNorm(units, eps=eps), nn.SiLU()
+            nn.Linear(preset.stoch * preset.classes, units, bias=False),
+            nn.LayerNorm(units, eps=eps),
+            nn.SiLU(),
         )
         self.gru = LayerNormGRUCell(units, preset.deter, eps)
-        self.img_out = nn.Sequential(
-            nn.Linear(preset.deter, units, bias=False), nn.LayerNorm(units, eps=eps), nn.SiLU()
-        )
-        self.img_logits = nn.Linear(units, flat)
-        # posterior path (obs_step); Linear(concat(h, e)) written as a sum of two linears so the
-        # embedding projection of a whole sequence is one matmul before the time loop.
-        self.obs_out_deter = nn.Linear(preset.deter, units, bias=False)
-        self.obs_out_embed = nn.Linear(self.embed_dim, units, bias=False)
-        self.obs_out_norm = nn.LayerNorm(units, eps=eps)
-        self.obs_logits = nn.Linear(units, flat)
-        self.learned_initial = preset.rssm_initial == "learned"
-        if self.learned_initial:
-            self.initial_deter = nn.Parameter(torch.zeros(preset.deter))
-
-    # ------------------------------------------------------------------ small pieces
-    @property
-    def feat_size(self) -> int:
-        """``deter + stoch * classes``, equal to ``WorldModel.feat_dim`` for the same preset."""
-        return self.deter_size + self.stoch * self.classes
-
-    def _logits(self, layer: nn.Linear, x: torch.Tensor) -> torch.Tensor:
-        return layer(x).reshape(*x.shape[:-1], self.stoch, self.classes)
-
-    def prior_logits(self, deter: torch.Tensor) -> torch.Tensor:
-        """Prior logits ``(..., S, C)`` of ``p_phi(s_t | h_t)`` from ``deter`` ``(..., D)``."""
-        return self._logits(self.img_logits, self.img_out(deter))
-
-    def _sample(self, logits: torch.Tensor, sample: bool = True) -> torch.Tensor:
-        dist = OneHotDist(logits, self.unimix)
-        return sample_onehot(dist) if sample else dist.mode()
 
     def _transition(self, stoch: torch.Tensor, deter: torch.Tensor) -> torch.Tensor:
         """``h_t = GRU(SiLU(LN(W_s s_{t-1})), h_{t-1})``."""
         return self.gru(self.img_in(stoch.flatten(-2)), deter)
 
-    def _posterior_logits(self, deter: torch.Tensor, embed_proj: torch.Tensor) -> torch.Tensor:
-        x = F.silu(self.obs_out_norm(self.obs_out_deter(deter) + embed_proj))
-        return self._logits(self.obs_logits, x)
-
     # ------------------------------------------------------------------ public API
-    def initial(self, n: int) -> State:
-        """Initial state of ``n`` sequences.
-
-        :param n: batch size N.
-        :return: ``{"deter": (N, D), "stoch": (N, S, C), "logits": (N, S, C)}``.
-        """
-        shape = (self.stoch, self.classes)
-        if not self.learned_initial:
-            ref = self.img_logits.weight
-            return {
-                "deter": ref.new_zeros(n, self.deter_size),
-                "stoch": ref.new_zeros(n, *shape),
-                "logits": ref.new_zeros(n, *shape),
-            }
-        deter = torch.tanh(self.initial_deter)[None]
-        logits = self.prior_logits(deter)
-        stoch = OneHotDist(logits, self.unimix).mode()
-        return {
-            "deter": deter.expand(n, -1),
-            "stoch": stoch.expand(n, *shape),
-            "logits": logits.expand(n, *shape),
-        }
-
     def img_step(self, state: Mapping[str, torch.Tensor], sample: bool = True) -> State:
         """One action-free prior step ``p_phi(s_t | s_{t-1})`` (eq. 5's transition prior).
 
@@ -185,22 +123,6 @@ class CRSPP(nn.Module):
         deter = self._transition(state["stoch"], state["deter"])
         logits = self.prior_logits(deter)
         return {"deter": deter, "stoch": self._sample(logits, sample), "logits": logits}
-
-    def _reset(
-        self, state: Mapping[str, torch.Tensor] | None, n: int, is_first: torch.Tensor | None
-    ) -> State:
-        """:meth:`initial` where ``is_first`` is set (everywhere when ``state`` is ``None``)."""
-        if state is None:
-            return self.initial(n)
-        if is_first is None:
-            return dict(state)
-        initial = self.initial(n)
-        first = is_first.reshape(n).to(torch.bool)
-        return {
-            key: torch.where(first.reshape(n, *([1] * (initial[key].dim() - 1))), initial[key], state[key])
-            for key in ("deter", "stoch", "logits")
-            if key in state
-        }
 
     def obs_step(
         self,
@@ -220,7 +142,7 @@ class CRSPP(nn.Module):
         :param sample: sample the latents (True) or take their modes (False).
         :return: ``(post, prior)``; ``post["deter"] is prior["deter"]``.
         """
-        state = self._reset(state, embed.shape[0], is_first)
+        state = self._reset_state(state, embed.shape[0], is_first)
         prior = self.img_step(state, sample)
         logits = self._posterior_logits(prior["deter"], self.obs_out_embed(embed))
         post = {"deter": prior["deter"], "stoch": self._sample(logits, sample), "logits": logits}
@@ -250,34 +172,13 @@ class CRSPP(nn.Module):
             raise ValueError(
                 f"embed {tuple(embed.shape)} and is_first {tuple(is_first.shape)} must share (B, T)"
             )
-        initial = self.initial(batch)
-        first_col = is_first.to(torch.bool)[:, :, None]
-        embed_proj = self.obs_out_embed(embed)  # (B, T, U)
-        if state is None:
-            deter, stoch = initial["deter"], initial["stoch"]
-        else:
-            deter, stoch = state["deter"], state["stoch"]
-        init_deter, init_stoch = initial["deter"], initial["stoch"]
-        deters, logits_list, stochs = [], [], []
-        for t in range(length):
-            reset = first_col[:, t]
-            deter = torch.where(reset, init_deter, deter)
-            stoch = torch.where(reset[..., None], init_stoch, stoch)
-            deter = self._transition(stoch, deter)
-            logits = self._posterior_logits(deter, embed_proj[:, t])
-            stoch = self._sample(logits, sample)
-            deters.append(deter)
-            logits_list.append(logits)
-            stochs.append(stoch)
-        deter_seq = torch.stack(deters, dim=1)
-        post = {
-            "deter": deter_seq,
-            "stoch": torch.stack(stochs, dim=1),
-            "logits": torch.stack(logits_list, dim=1),
-        }
-        prior_logits = self.prior_logits(deter_seq)
-        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
-        return post, prior
+        return self._filter(
+            embed,
+            is_first.to(torch.bool),
+            state,
+            sample,
+            lambda t, stoch, deter: self._transition(stoch, deter),
+        )
 
     def imagine(self, start: Mapping[str, torch.Tensor], horizon: int, sample: bool = True) -> State:
         """Preference rollout: ``horizon`` action-free prior steps from ``start`` (eq. 7-8).
@@ -308,10 +209,6 @@ class CRSPP(nn.Module):
             for key in keys:
                 out[key].append(state[key])
         return {key: torch.stack(out[key]) for key in keys}
-
-    def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
-        return torch.cat([state["deter"], state["stoch"].flatten(-2)], dim=-1)
 
     def preferred_feat(self, embed: torch.Tensor, is_first: torch.Tensor) -> torch.Tensor:
         """Features of the posterior *mode* of observed sequences (goal images, Figure 3).

@@ -20,7 +20,7 @@ therefore consumes ``samples.action[:, t]`` as the *previous* action of step ``t
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import numpy as np
@@ -156,49 +156,37 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
 # ----------------------------------------------------------------------------------------------
 # RSSM
 # ----------------------------------------------------------------------------------------------
-class RSSM(nn.Module):
-    """Recurrent state-space model with ``stoch x classes`` discrete latents (DreamerV3, eq. 3).
+class LatentStateModel(nn.Module):
+    """What the world model's RSSM and the CRSPP preference model share (eq. 3 and 5).
 
-    * transition / prior ``p(s_t | s_{t-1}, a_{t-1})``: ``x = SiLU(LN(W_s s + W_a a))``,
-      ``h_t = GRU(x, h_{t-1})``, ``logits = W_p SiLU(LN(W_o h_t))``;
-    * posterior ``q(s_t | h_t, o_t)``: ``logits = W_q SiLU(LN(W_h h_t + W_e embed_t))``.
+    Discrete latents of ``stoch x classes`` with unimix, the prior head on ``deter``
+    (``logits = W_p SiLU(LN(W_o h_t))``), the posterior head on ``deter`` and the observation
+    embedding (``logits = W_q SiLU(LN(W_h h_t + W_e embed_t))``, written as a sum of two bias-free
+    linears so a sequence's embeddings are projected in one matmul before the time loop), the
+    initial state and the feature ``concat(deter, flat(stoch))``. Subclasses add the transition.
 
-    The concatenation-linears of DreamerV3 (``Linear(concat(s, a))`` and
-    ``Linear(concat(h, embed))``) are written as sums of two bias-free linears, which is the same
-    function; it lets :meth:`observe` project all actions and embeddings of a sequence in one
-    matmul before the time loop, and compute all prior logits in one batch after it.
+    Initial state (``Preset.rssm_initial``): ``"learned"`` (DreamerV3) uses ``deter = tanh(w)`` with
+    a learned vector ``w`` (zeros at init) and ``stoch`` = the mode of the prior at that ``deter``;
+    ``"zeros"`` uses all-zero tensors.
 
-    Initial state (``Preset.rssm_initial``): ``"learned"`` (default, DreamerV3) uses
-    ``deter = tanh(w)`` with a learned vector ``w`` (zeros at init), and ``stoch`` = the mode of
-    the prior at that ``deter``; ``"zeros"`` uses all-zero tensors.
-
-    :param action_dim: size A of the (continuous) action.
     :param embed_dim: size E of the observation embedding.
     :param preset: sizes (``deter``, ``stoch``, ``classes``, ``rssm_units``, ``unimix``, ...).
     """
 
-    def __init__(self, action_dim: int, embed_dim: int, preset: Preset) -> None:
+    def __init__(self, embed_dim: int, preset: Preset) -> None:
         super().__init__()
         self.preset = preset
-        self.action_dim = int(action_dim)
         self.embed_dim = int(embed_dim)
         self.deter_size = preset.deter
         self.stoch = preset.stoch
         self.classes = preset.classes
         self.unimix = preset.unimix
-        self.action_clip = preset.action_clip
         units, eps = preset.rssm_units, preset.norm_eps
         flat = preset.stoch * preset.classes
-        # prior path (img_step)
-        self.img_in_stoch = nn.Linear(flat, units, bias=False)
-        self.img_in_action = nn.Linear(self.action_dim, units, bias=False)
-        self.img_in_norm = nn.LayerNorm(units, eps=eps)
-        self.gru = LayerNormGRUCell(units, preset.deter, eps)
         self.img_out = nn.Sequential(
             nn.Linear(preset.deter, units, bias=False), nn.LayerNorm(units, eps=eps), nn.SiLU()
         )
         self.img_logits = nn.Linear(units, flat)
-        # posterior path (obs_step)
         self.obs_out_deter = nn.Linear(preset.deter, units, bias=False)
         self.obs_out_embed = nn.Linear(self.embed_dim, units, bias=False)
         self.obs_out_norm = nn.LayerNorm(units, eps=eps)
@@ -207,7 +195,6 @@ class RSSM(nn.Module):
         if self.learned_initial:
             self.initial_deter = nn.Parameter(torch.zeros(preset.deter))
 
-    # ------------------------------------------------------------------ small pieces
     @property
     def feat_size(self) -> int:
         """``deter + stoch * classes``."""
@@ -224,24 +211,10 @@ class RSSM(nn.Module):
         dist = OneHotDist(logits, self.unimix)
         return sample_onehot(dist) if sample else dist.mode()
 
-    def _clip_action(self, action: torch.Tensor) -> torch.Tensor:
-        # DreamerV3 / ref: a * sg(clip / max(clip, |a|)) keeps the scale of the RSSM input bounded.
-        if self.action_clip > 0.0:
-            action = action * (self.action_clip / action.abs().clamp(min=self.action_clip)).detach()
-        return action
-
-    def _transition(
-        self, stoch: torch.Tensor, deter: torch.Tensor, action_proj: torch.Tensor
-    ) -> torch.Tensor:
-        """``h_t = GRU(SiLU(LN(W_s s + W_a a)), h_{t-1})`` with the action already projected."""
-        x = self.img_in_stoch(stoch.flatten(-2)) + action_proj
-        return self.gru(F.silu(self.img_in_norm(x)), deter)
-
     def _posterior_logits(self, deter: torch.Tensor, embed_proj: torch.Tensor) -> torch.Tensor:
         x = F.silu(self.obs_out_norm(self.obs_out_deter(deter) + embed_proj))
         return self._logits(self.obs_logits, x)
 
-    # ------------------------------------------------------------------ public API
     def initial(self, batch_size: int) -> State:
         """Initial state for ``batch_size`` sequences (see the class docstring).
 
@@ -265,6 +238,120 @@ class RSSM(nn.Module):
             "logits": logits.expand(batch_size, *shape),
         }
 
+    def _reset_state(
+        self, state: Mapping[str, torch.Tensor] | None, n: int, is_first: torch.Tensor | None
+    ) -> State:
+        """:meth:`initial` where ``is_first`` is set (everywhere when ``state`` is ``None``)."""
+        if state is None:
+            return self.initial(n)
+        if is_first is None:
+            return dict(state)
+        initial = self.initial(n)
+        first = is_first.reshape(n).to(torch.bool)
+        # ``logits`` are optional in the previous state (the transition needs deter and stoch only).
+        return {
+            key: torch.where(first.reshape(n, *([1] * (initial[key].dim() - 1))), initial[key], state[key])
+            for key in ("deter", "stoch", "logits")
+            if key in state
+        }
+
+    def _filter(
+        self,
+        embed: torch.Tensor,
+        first: torch.Tensor,
+        state: Mapping[str, torch.Tensor] | None,
+        sample: bool,
+        transition: Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor],
+    ) -> tuple[State, State]:
+        """The filtering loop of ``observe``: reset at ``first``, transition, posterior, per step.
+
+        The embedding projection runs for the whole sequence before the loop and the prior logits
+        after it (the prior's sample is never fed back while filtering), so the loop holds only the
+        GRU and the posterior head.
+
+        :param embed: ``(B, T, E)`` observation embeddings
+        :param first: ``(B, T)`` bool reset flags
+        :param state: state before ``t = 0``, or ``None`` for the initial state
+        :param sample: sample the latents or take their modes
+        :param transition: ``(t, stoch, deter) -> deter`` of step ``t`` (the subclass's prior path)
+        :return: ``(post, prior)`` dicts of ``(B, T, ...)`` tensors
+        """
+        batch, length = embed.shape[:2]
+        initial = self.initial(batch)
+        embed_proj = self.obs_out_embed(embed)  # (B, T, U)
+        start = initial if state is None else state
+        deter, stoch = start["deter"], start["stoch"]
+        init_deter, init_stoch = initial["deter"], initial["stoch"]
+        first_col = first[:, :, None]
+        deters, logits_list, stochs = [], [], []
+        for t in range(length):
+            reset = first_col[:, t]
+            deter = torch.where(reset, init_deter, deter)
+            stoch = torch.where(reset[..., None], init_stoch, stoch)
+            deter = transition(t, stoch, deter)
+            logits = self._posterior_logits(deter, embed_proj[:, t])
+            stoch = self._sample(logits, sample)
+            deters.append(deter)
+            logits_list.append(logits)
+            stochs.append(stoch)
+        deter_seq = torch.stack(deters, dim=1)
+        post = {
+            "deter": deter_seq,
+            "stoch": torch.stack(stochs, dim=1),
+            "logits": torch.stack(logits_list, dim=1),
+        }
+        prior_logits = self.prior_logits(deter_seq)
+        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
+        return post, prior
+
+    def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """Model feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
+        return torch.cat([state["deter"], state["stoch"].flatten(-2)], dim=-1)
+
+
+class RSSM(LatentStateModel):
+    """Recurrent state-space model with ``stoch x classes`` discrete latents (DreamerV3, eq. 3).
+
+    * transition / prior ``p(s_t | s_{t-1}, a_{t-1})``: ``x = SiLU(LN(W_s s + W_a a))``,
+      ``h_t = GRU(x, h_{t-1})``, ``logits = W_p SiLU(LN(W_o h_t))``;
+    * posterior ``q(s_t | h_t, o_t)``: ``logits = W_q SiLU(LN(W_h h_t + W_e embed_t))``.
+
+    The concatenation-linears of DreamerV3 (``Linear(concat(s, a))`` and
+    ``Linear(concat(h, embed))``) are written as sums of two bias-free linears, which is the same
+    function; it lets :meth:`observe` project all actions and embeddings of a sequence in one
+    matmul before the time loop, and compute all prior logits in one batch after it. Heads and
+    initial state: :class:`LatentStateModel`.
+
+    :param action_dim: size A of the (continuous) action.
+    :param embed_dim: size E of the observation embedding.
+    :param preset: sizes (``deter``, ``stoch``, ``classes``, ``rssm_units``, ``unimix``, ...).
+    """
+
+    def __init__(self, action_dim: int, embed_dim: int, preset: Preset) -> None:
+        super().__init__(embed_dim, preset)
+        self.action_dim = int(action_dim)
+        self.action_clip = preset.action_clip
+        units, eps = preset.rssm_units, preset.norm_eps
+        # prior path (img_step): Linear(concat(s, a)) as a sum of two linears (see the base class)
+        self.img_in_stoch = nn.Linear(preset.stoch * preset.classes, units, bias=False)
+        self.img_in_action = nn.Linear(self.action_dim, units, bias=False)
+        self.img_in_norm = nn.LayerNorm(units, eps=eps)
+        self.gru = LayerNormGRUCell(units, preset.deter, eps)
+
+    def _clip_action(self, action: torch.Tensor) -> torch.Tensor:
+        # DreamerV3 / ref: a * sg(clip / max(clip, |a|)) keeps the scale of the RSSM input bounded.
+        if self.action_clip > 0.0:
+            action = action * (self.action_clip / action.abs().clamp(min=self.action_clip)).detach()
+        return action
+
+    def _transition(
+        self, stoch: torch.Tensor, deter: torch.Tensor, action_proj: torch.Tensor
+    ) -> torch.Tensor:
+        """``h_t = GRU(SiLU(LN(W_s s + W_a a)), h_{t-1})`` with the action already projected."""
+        x = self.img_in_stoch(stoch.flatten(-2)) + action_proj
+        return self.gru(F.silu(self.img_in_norm(x)), deter)
+
+    # ------------------------------------------------------------------ public API
     def img_step(self, state: Mapping[str, torch.Tensor], action: torch.Tensor, sample: bool = True) -> State:
         """One prior step ``p(s_t | s_{t-1}, a_{t-1})`` (imagination, eq. 6).
 
@@ -290,14 +377,8 @@ class RSSM(nn.Module):
             return self.initial(n), torch.zeros_like(action)
         if is_first is None:
             return dict(state), action
-        initial = self.initial(n)
         first = is_first.reshape(n).to(torch.bool)
-        # ``logits`` are optional in the previous state (the transition needs deter and stoch only).
-        state = {
-            key: torch.where(first.reshape(n, *([1] * (initial[key].dim() - 1))), initial[key], state[key])
-            for key in ("deter", "stoch", "logits")
-            if key in state
-        }
+        state = self._reset_state(state, n, is_first)
         return state, action.masked_fill(first[:, None], 0.0)
 
     def obs_step(
@@ -357,37 +438,16 @@ class RSSM(nn.Module):
                 f"embed {tuple(embed.shape)}, action {tuple(action.shape)} and is_first "
                 f"{tuple(is_first.shape)} must share (B, T)"
             )
-        initial = self.initial(batch)
         first = is_first.to(torch.bool)
         action = action.masked_fill(first[..., None], 0.0)
-        action_proj = self.img_in_action(self._clip_action(action))  # (B, T, U)
-        embed_proj = self.obs_out_embed(embed)  # (B, T, U)
-        if state is None:
-            deter, stoch = initial["deter"], initial["stoch"]
-        else:
-            deter, stoch = state["deter"], state["stoch"]
-        init_deter, init_stoch = initial["deter"], initial["stoch"]
-        first_col = first[:, :, None]
-        deters, logits_list, stochs = [], [], []
-        for t in range(length):
-            reset = first_col[:, t]
-            deter = torch.where(reset, init_deter, deter)
-            stoch = torch.where(reset[..., None], init_stoch, stoch)
-            deter = self._transition(stoch, deter, action_proj[:, t])
-            logits = self._posterior_logits(deter, embed_proj[:, t])
-            stoch = self._sample(logits, sample)
-            deters.append(deter)
-            logits_list.append(logits)
-            stochs.append(stoch)
-        deter_seq = torch.stack(deters, dim=1)
-        post = {
-            "deter": deter_seq,
-            "stoch": torch.stack(stochs, dim=1),
-            "logits": torch.stack(logits_list, dim=1),
-        }
-        prior_logits = self.prior_logits(deter_seq)
-        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
-        return post, prior
+        action_proj = self.img_in_action(self._clip_action(action))  # (B, T, U), one matmul
+        return self._filter(
+            embed,
+            first,
+            state,
+            sample,
+            lambda t, stoch, deter: self._transition(stoch, deter, action_proj[:, t]),
+        )
 
     def imagine(self, action: torch.Tensor, state: Mapping[str, torch.Tensor]) -> State:
         """Open-loop prior rollout with given actions (e.g. for reports / videos).
@@ -402,10 +462,6 @@ class RSSM(nn.Module):
             current = self.img_step(current, action[:, t])
             out.append(current)
         return {key: torch.stack([s[key] for s in out], dim=1) for key in ("deter", "stoch", "logits")}
-
-    def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
-        """Model feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
-        return torch.cat([state["deter"], state["stoch"].flatten(-2)], dim=-1)
 
     def entropy(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Entropy of the (unimix'd) latent distribution, summed over ``stoch``: ``(...)``."""
