@@ -4,6 +4,7 @@ Usage::
 
     python benchmarks/update_speed.py                      # debug and tiny at their default B x T
     python benchmarks/update_speed.py --presets medium --env sb3_raif/MetaWorld-button-press-v0
+    python benchmarks/update_speed.py --dreamer            # all R-AIF parts off (the baseline)
 
 The buffer is filled with random-action experience from the env first; timings are medians over
 ``--repeats`` updates after ``--warmup`` untimed ones. Run nothing else heavy beside it: two
@@ -36,11 +37,19 @@ def _median_ms(fn, repeats: int, warmup: int) -> float:
     return 1000 * statistics.median(times)
 
 
-def measure(preset: str, env_id: str, repeats: int, warmup: int, seed: int = 0) -> dict[str, float]:
-    """Timings of one preset at its default batch, in milliseconds."""
+DREAMER = dict(use_crspp=False, use_ig=False, use_actor_refresh=False, use_positive_buffer=False)
+
+
+def measure(
+    preset: str, env_id: str, repeats: int, warmup: int, seed: int = 0, dreamer: bool = False
+) -> dict[str, float]:
+    """Timings of one preset at its default batch, in milliseconds (world model includes CRSPP and IG)."""
     env = gym.make(env_id)
     steps = 1024  # at least 2 x T of every preset
-    model = RAIF("MultiCamPolicy", env, preset=preset, seed=seed, learning_starts=steps, buffer_size=20_000)
+    parts = DREAMER if dreamer else {}
+    model = RAIF(
+        "MultiCamPolicy", env, preset=preset, seed=seed, learning_starts=steps, buffer_size=20_000, **parts
+    )
     model.learn(steps)  # random actions only: fills the buffer, no update yet
     policy, buffer = model.policy, model.replay_buffer
     policy.set_training_mode(True)
@@ -86,12 +95,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", default="sb3_raif/PixelMountainCar-v0")
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--dreamer", action="store_true", help="all R-AIF parts off (DreamerV3-style core)")
     args = parser.parse_args(argv)
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {args.env}")
+    agent = "dreamer (R-AIF parts off)" if args.dreamer else "R-AIF (all parts on)"
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {args.env}, {agent}")
     header = ("preset", "B x T", "world model ms", "behaviour ms", "update ms", "act ms")
     print("{:8s} {:>8s} {:>15s} {:>13s} {:>10s} {:>7s}".format(*header))
     for preset in args.presets:
-        r = measure(preset, args.env, args.repeats or DEFAULT_REPEATS.get(preset, 3), args.warmup)
+        r = measure(
+            preset,
+            args.env,
+            args.repeats or DEFAULT_REPEATS.get(preset, 3),
+            args.warmup,
+            dreamer=args.dreamer,
+        )
         print(
             f"{preset:8s} {r['batch']:>3d} x {r['seq']:<3d} {r['world_model_ms']:15.1f} "
             f"{r['behavior_ms']:13.1f} {r['update_ms']:10.1f} {r['act_ms']:7.2f}",

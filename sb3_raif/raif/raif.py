@@ -429,10 +429,10 @@ class RAIF(OffPolicyAlgorithm):
             return
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.world_model_optimizer])
-        from_positive = 0
         for _ in range(due):
             samples, positive = self._sample_batch()
-            from_positive += positive
+            if self.use_positive_buffer:
+                self.logger.record_mean("train/positive_fraction", float(positive))
             post, metrics = self.policy.train_world_model(samples)
             assert self.imagination_callback is not None, "learn() installs the imagination callback"
             metrics.update(self.imagination_callback.on_imagination(post, samples))
@@ -444,7 +444,6 @@ class RAIF(OffPolicyAlgorithm):
                     self.logger.record_mean(key, value)
         self._n_updates += due
         if self.use_positive_buffer:
-            self.logger.record_mean("train/positive_fraction", from_positive / due)
             self.logger.record("train/positive_buffer_rows", self.replay_buffer.positive.size())
         replayed = self._n_updates_done * self.batch_size * self.sequence_length
         self.logger.record("train/n_updates", self._n_updates_done, exclude="tensorboard")
