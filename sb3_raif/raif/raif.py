@@ -330,11 +330,10 @@ class RAIF(OffPolicyAlgorithm):
             )
         obs, _ = self.policy.obs_to_tensor(observations)
         length = self.policy._batch_size(obs)
-        starts = np.zeros(length, bool) if episode_start is None else np.asarray(episode_start, bool)
-        starts = starts.copy()
-        starts[0] = True
+        starts = np.zeros(length, bool) if episode_start is None else np.array(episode_start, bool)
         if starts.shape != (length,):
             raise ValueError(f"episode_start must have shape ({length},), got {starts.shape}")
+        starts[0] = True  # the sequence starts a filtering run, whatever came before it
         self.policy.set_training_mode(False)
         world_model = self.policy.world_model
         embed = world_model.encode_obs(obs)[None]  # (1, T, E)
