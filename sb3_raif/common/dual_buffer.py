@@ -9,6 +9,7 @@ updates over the whole run (and across save/load, since the counter lives in the
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -37,6 +38,11 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
     :param positive_buffer_size: rows of M+ (default: a quarter of ``buffer_size``, at least 1)
     :param extra_keys: per-row fields; :data:`RAIF_EXTRA_KEYS` are always registered
     :param info_keys: info entries recorded per row; ``is_success`` always is
+    :param storage: ``"memory"`` or ``"disk"``, for M and M+ alike (see :class:`SequenceReplayBuffer`)
+    :param storage_path: directory of M's files with disk storage; M+ keeps its files in its
+        ``positive/`` subdirectory, so one directory (and one temp dir when None) holds both
+    :param report_memory: log one size report for M and M+ together at setup, and warn when they
+        will not fit (see :meth:`SequenceReplayBuffer.memory_report`)
     """
 
     def __init__(
@@ -51,6 +57,9 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
         positive_buffer_size: int | None = None,
         extra_keys: Sequence[str] | Mapping[str, float] = (),
         info_keys: Sequence[str] = (),
+        storage: str = "memory",
+        storage_path: str | os.PathLike | None = None,
+        report_memory: bool = True,
     ):
         keys = dict.fromkeys(RAIF_EXTRA_KEYS, 0.0)
         keys.update(extra_keys if isinstance(extra_keys, Mapping) else dict.fromkeys(extra_keys, 0.0))
@@ -65,6 +74,10 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
             handle_timeout_termination=handle_timeout_termination,
             extra_keys=keys,
             info_keys=infos,
+            storage=storage,
+            storage_path=storage_path,
+            # M and M+ are reported (and checked against RAM or disk) together, below.
+            report_memory=False,
         )
         size = positive_buffer_size if positive_buffer_size is not None else max(buffer_size // 4, 1)
         self.positive = SequenceReplayBuffer(
@@ -75,8 +88,15 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
             n_envs=1,
             handle_timeout_termination=handle_timeout_termination,
             extra_keys=keys,
+            storage=storage,
+            storage_path=None if self.storage_path is None else os.path.join(self.storage_path, "positive"),
+            report_memory=False,
         )
+        # An unpickled M+ then makes its temp dir where M makes its own, not inside M's directory.
+        self.positive._restore_parent = self._restore_parent
         self.positive_episodes = 0
+        if report_memory:
+            self._report_memory()
 
     # The positive buffer follows the device the algorithm assigns (e.g. after load_replay_buffer).
     @property
@@ -116,3 +136,6 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
 
     def memory_bytes(self) -> int:
         return super().memory_bytes() + self.positive.memory_bytes()
+
+    def _storage_buffers(self) -> list[SequenceReplayBuffer]:
+        return [self, self.positive]

@@ -158,6 +158,99 @@ class _InfoGainPerDim(torch.autograd.Function):
         return grad_mean, grad_raw, None, None, None, None
 
 
+def _chunk_samples(
+    x: torch.Tensor,
+    noise: torch.Tensor,
+    heads: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor],
+    lo: float,
+    hi: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Centred member samples, sigma and Bessel variance of one chunk ``(N, m, D)``."""
+    w_mean, b_mean, w_std, b_std = heads
+    n = x.shape[0]
+    std = torch.baddbmm(b_std, x, w_std).sigmoid_().mul_(hi - lo).add_(lo)
+    centred = torch.baddbmm(b_mean, x, w_mean).addcmul_(std, noise)  # samples s_i
+    centred.sub_(centred.mean(0, keepdim=True))
+    var = centred[0].square()
+    for i in range(1, n):  # unrolled member reduction (as in _InfoGainPerDim)
+        var.addcmul_(centred[i], centred[i])
+    return centred, std, var.div_(n - 1)
+
+
+class _ChunkedInfoGain(torch.autograd.Function):
+    """Heads and eq. 13 fused per chunk of states, so no ``(N, M, D)`` tensor but the noise is made.
+
+    The same function as ``_heads`` followed by :class:`_InfoGainPerDim` and the mean over dims,
+    computed ``chunk`` states at a time: a chunk's ``(N, chunk, D)`` member outputs stay in cache
+    through the elementwise passes, and the backward recomputes them from the ``(N, M, U)``
+    hidden activations instead of saving four ``(N, M, D)`` tensors (536 MB at the tiny preset).
+
+    Inputs: hidden ``x (N, M, U)``, the head weights ``w_mean, b_mean, w_std, b_std``, the noise
+    ``(N, M, D)``, std bounds, variance floor, chunk size. Output ``(M,)``: ``mean_d ig_d``.
+    """
+
+    @staticmethod
+    def forward(ctx, x, w_mean, b_mean, w_std, b_std, noise, lo, hi, var_floor, chunk):  # type: ignore[override]
+        n, m = x.shape[:2]
+        heads = (w_mean, b_mean, w_std, b_std)
+        out = x.new_empty(m)
+        for start in range(0, m, chunk):
+            rows = slice(start, min(start + chunk, m))
+            _, std, var = _chunk_samples(x[:, rows], noise[:, rows], heads, lo, hi)
+            log_prod = std[0].clone()
+            for i in range(1, n):
+                log_prod.mul_(std[i])
+            if lo**n > 1e-30:
+                log_prod.log_()
+            else:
+                log_prod = torch.log(std).sum(0)
+            ig = var.clamp_(min=var_floor).log_().mul_(0.5).sub_(log_prod, alpha=1.0 / n)
+            torch.mean(ig, -1, out=out[rows])
+        ctx.save_for_backward(x, w_mean, b_mean, w_std, b_std, noise)
+        ctx.consts = (lo, hi, var_floor, chunk)
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad_out):  # type: ignore[override]
+        x, w_mean, b_mean, w_std, b_std, noise = ctx.saved_tensors
+        lo, hi, var_floor, chunk = ctx.consts
+        heads = (w_mean, b_mean, w_std, b_std)
+        n, m = x.shape[:2]
+        d = w_mean.shape[-1]
+        need_x, need_w = ctx.needs_input_grad[0], any(ctx.needs_input_grad[1:5])
+        grad_x = torch.empty_like(x) if need_x else None
+        grads_w = [torch.zeros_like(p) for p in heads] if need_w else None
+        w_mean_t, w_std_t = w_mean.transpose(1, 2), w_std.transpose(1, 2)
+        for start in range(0, m, chunk):
+            rows = slice(start, min(start + chunk, m))
+            x_c, noise_c = x[:, rows], noise[:, rows]
+            centred, std, var = _chunk_samples(x_c, noise_c, heads, lo, hi)
+            g = grad_out[rows, None] / d  # d mean_d / d ig_d = 1 / D
+            # As _InfoGainPerDim.backward: d ln std(s) / d s_i = centred_i / ((N - 1) var).
+            weight = (g / var).div_(n - 1).masked_fill_(var <= var_floor, 0.0)
+            grad_mean = centred.mul_(weight)
+            grad_std = (grad_mean * noise_c).addcdiv_(g.expand_as(std[0]), std, value=-1.0 / n)
+            grad_raw = _bounded_std_backward(grad_std, std, lo, hi)
+            if grad_x is not None:
+                torch.baddbmm(torch.bmm(grad_mean, w_mean_t), grad_raw, w_std_t, out=grad_x[:, rows])
+            if grads_w is not None:
+                x_t = x_c.transpose(1, 2)
+                grads_w[0].baddbmm_(x_t, grad_mean)
+                grads_w[1].add_(grad_mean.sum(1, keepdim=True))
+                grads_w[2].baddbmm_(x_t, grad_raw)
+                grads_w[3].add_(grad_raw.sum(1, keepdim=True))
+        gw: list[torch.Tensor | None] = [None] * 4
+        if grads_w is not None:
+            gw = [g if need else None for g, need in zip(grads_w, ctx.needs_input_grad[1:5])]
+        return (grad_x, *gw, None, None, None, None, None)
+
+
+#: States per chunk of :class:`_ChunkedInfoGain`: ``4 x 128 x 1024`` floats (2 MB) per member
+#: output fit the L2 cache; 64 to 1,024 were measured, 128 was fastest.
+IG_CHUNK = 128
+
+
 class InfoGainEnsemble(nn.Module):
     """Ensemble of ``N`` Gaussian next-latent predictors for the information gain (eq. 12-13).
 
@@ -264,6 +357,13 @@ class InfoGainEnsemble(nn.Module):
         self, feat: torch.Tensor, action: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, tuple[int, ...]]:
         """``(mean, raw_std)`` of all members, each ``(N, M, D)``, and the leading shape."""
+        x, lead = self._hidden(feat, action)
+        mean = torch.baddbmm(self.b_mean, x, self.w_mean)
+        raw = torch.baddbmm(self.b_std, x, self.w_std)
+        return mean, raw, lead
+
+    def _hidden(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, tuple[int, ...]]:
+        """Last hidden activation of all members ``(N, M, U)`` (the heads' input), and the leading shape."""
         lead = tuple(feat.shape[:-1])
         if tuple(action.shape[:-1]) != lead:
             raise ValueError(f"feat {tuple(feat.shape)} and action {tuple(action.shape)} leading dims differ")
@@ -287,9 +387,7 @@ class InfoGainEnsemble(nn.Module):
                 x = self._norm_act(torch.bmm(x, w), i + 1)
         else:
             x = torch.cat([x_feat, x_action], dim=-1).expand(n, m, -1)
-        mean = torch.baddbmm(self.b_mean, x, self.w_mean)
-        raw = torch.baddbmm(self.b_std, x, self.w_std)
-        return mean, raw, lead
+        return x, lead
 
     def forward(self, feat: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Predicted next-latent Gaussians of every member.
@@ -392,7 +490,13 @@ class InfoGainEnsemble(nn.Module):
         return loss, metrics
 
     # ------------------------------------------------------------------ information gain (eq. 13)
-    def info_gain(self, feat: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def info_gain(
+        self,
+        feat: torch.Tensor,
+        action: torch.Tensor,
+        noise: torch.Tensor | None = None,
+        fused: bool = False,
+    ) -> torch.Tensor:
         """Information gain per step (eq. 13), differentiable w.r.t. ``feat`` and ``action``.
 
         ``IG = mean_d[ ent(std_i(s_{i,d})) - mean_i ent(sigma_{i,d}) ] - bias`` with one
@@ -407,9 +511,32 @@ class InfoGainEnsemble(nn.Module):
 
         :param feat: ``(..., F)`` features of ``s_t``.
         :param action: ``(..., A)`` actions ``a_t``.
+        :param noise: the standard normal ``eps`` ``(N, M, D)`` (``M`` = the flattened leading
+            dims), e.g. drawn ahead by :class:`~sb3_raif.common.performance.BackgroundNormal`;
+            ``None`` draws it here.
+        :param fused: compute heads and eq. 13 chunk by chunk (:class:`_ChunkedInfoGain`, about
+            1.2x faster on CPU, far less memory); the same function and gradients as the
+            reference path (``False``), up to float rounding.
         :return: ``(...)`` information gain.
         """
-        mean, raw, lead = self._heads(feat, action)
-        noise = torch.randn_like(mean)  # one reparameterised sample per member and dim
-        ig = _InfoGainPerDim.apply(mean, raw, noise, self.min_std, self.max_std, self.var_floor)  # (M, D)
-        return (ig.mean(-1) - self.log_std_bias).reshape(lead)
+        x, lead = self._hidden(feat, action)
+        shape = (self.members, x.shape[1], self.target_dim)
+        if noise is None:
+            noise = torch.randn(shape, dtype=x.dtype, device=x.device)  # one sample per member and dim
+        elif tuple(noise.shape) != shape:
+            raise ValueError(f"noise must have shape {shape}, got {tuple(noise.shape)}")
+        noise = noise.to(x.dtype)
+        if fused:
+            ig = _ChunkedInfoGain.apply(
+                x, self.w_mean, self.b_mean, self.w_std, self.b_std, noise,
+                self.min_std, self.max_std, self.var_floor, IG_CHUNK,
+            )  # fmt: skip
+        else:
+            mean = torch.baddbmm(self.b_mean, x, self.w_mean)
+            raw = torch.baddbmm(self.b_std, x, self.w_std)
+            ig = _InfoGainPerDim.apply(mean, raw, noise, self.min_std, self.max_std, self.var_floor).mean(-1)
+        return (ig - self.log_std_bias).reshape(lead)
+
+    def noise_shape(self, states: int) -> tuple[int, int, int]:
+        """Shape ``(N, M, D)`` of the noise :meth:`info_gain` needs for ``states`` states."""
+        return (self.members, int(states), self.target_dim)

@@ -23,6 +23,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
+from sb3_raif.common.performance import BackgroundNormal, resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.behavior import Behavior
 from sb3_raif.raif.world_model import (
@@ -32,6 +33,10 @@ from sb3_raif.raif.world_model import (
     observation_shapes_from_space,
     tensors_to_floats,
 )
+
+#: Below this many IG normals (about 5 ms to draw in place) the worker thread's hand-off costs
+#: more than it saves; the debug preset draws 12 K.
+_MIN_PREFETCH_NOISE = 2**20
 
 
 class RAIFState(NamedTuple):
@@ -58,6 +63,15 @@ class RAIFPolicy(BasePolicy):
     :param use_crspp: build the CRSPP prior preference model (eq. 5) and its similarity term in G
     :param use_ig: build the information-gain ensemble (eq. 12-13) and its ``-IG`` term in G
     :param use_actor_refresh: add the actor-refresh imitation term to the actor loss (eq. 10)
+    :param precision: ``"auto"`` (bfloat16 autocast of the conv encoder and decoder where the device
+        runs bf16 natively: CPUs with AVX512-BF16/AMX, CUDA from Ampere on), ``"float32"`` or
+        ``"bfloat16"``; recurrent scans, heads, losses and acting stay float32
+        (:mod:`sb3_raif.common.performance`)
+    :param fused_kernels: the information gain in imagination runs chunked and fused, with its noise
+        drawn on a worker thread while the world model trains (CPU); ``False`` runs the reference
+        path. Same function either way (tested)
+    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches
+        (first update compiles for seconds; about 10 % faster conv work on CPU)
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -72,6 +86,9 @@ class RAIFPolicy(BasePolicy):
         use_crspp: bool = True,
         use_ig: bool = True,
         use_actor_refresh: bool = True,
+        precision: str = "auto",
+        fused_kernels: bool = True,
+        compile_networks: bool = False,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **preset_overrides: Any,
@@ -92,6 +109,11 @@ class RAIFPolicy(BasePolicy):
         self._check_observation_space(observation_space)
         self.preset = get_preset(preset, **preset_overrides)
         self.use_crspp, self.use_ig, self.use_actor_refresh = use_crspp, use_ig, use_actor_refresh
+        resolve_precision(precision, th.device("cpu"))  # validates the name now; resolved per device later
+        self.precision = precision
+        self.fused_kernels = bool(fused_kernels)
+        self.compile_networks = bool(compile_networks)
+        self._ig_noise: BackgroundNormal | None = None
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
 
@@ -141,6 +163,9 @@ class RAIFPolicy(BasePolicy):
             use_crspp=self.use_crspp,
             use_ig=self.use_ig,
             use_actor_refresh=self.use_actor_refresh,
+            precision=self.precision,
+            fused_kernels=self.fused_kernels,
+            compile_networks=self.compile_networks,
         )
         return data
 
@@ -160,6 +185,10 @@ class RAIFPolicy(BasePolicy):
             its posterior under ``pref_*`` keys) and the metrics
         """
         p = self.preset
+        self._prefetch_ig_noise(samples)
+        depth = self.preset.cnn_depth if self.world_model.image_keys else None
+        self.world_model.conv_dtype = resolve_precision(self.precision, self.device, depth)
+        self.world_model.use_compiled(self.compile_networks)
         out: dict[str, th.Tensor] = {}
         loss, post, metrics = self.world_model.loss(samples, embed_out=out)
         starts = detach_states(post)
@@ -187,6 +216,25 @@ class RAIFPolicy(BasePolicy):
             metrics.update(ig_metrics)
         return starts, metrics
 
+    def _prefetch_ig_noise(self, samples: SequenceSamples) -> None:
+        """Start drawing the IG noise of this batch's imagination on a worker thread (CPU only).
+
+        The world model's RSSM scans that follow are sequential small-matrix work which leaves the
+        second core idle: the 33.5 M normals of a tiny-preset update are drawn there meanwhile.
+        """
+        self._ig_noise = None
+        if self.info_gain is None or not self.fused_kernels or self.device.type != "cpu":
+            return
+        states = self.preset.imagination_horizon * samples.action.shape[0] * samples.action.shape[1]
+        shape = self.info_gain.noise_shape(states)
+        if np.prod(shape) >= _MIN_PREFETCH_NOISE:
+            self._ig_noise = BackgroundNormal(shape)
+
+    def _take_ig_noise(self, states: int) -> th.Tensor | None:
+        assert self.info_gain is not None
+        pending, self._ig_noise = self._ig_noise, None
+        return None if pending is None else pending.take(self.info_gain.noise_shape(states))
+
     def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
         """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - IG`` with the preset's scales."""
         p = self.preset
@@ -205,7 +253,9 @@ class RAIFPolicy(BasePolicy):
                 g = g + p.g_similarity * similarity
                 extra["behavior/preference_similarity"] = similarity.detach().mean()
             if self.info_gain is not None:
-                info_gain = self.info_gain.info_gain(traj["feat"][:-1], traj["action"])
+                feat, action = traj["feat"][:-1], traj["action"]
+                noise = self._take_ig_noise(action.shape[0] * action.shape[1])
+                info_gain = self.info_gain.info_gain(feat, action, noise=noise, fused=self.fused_kernels)
                 g = g - p.g_info_gain * info_gain
                 extra["behavior/info_gain"] = info_gain.detach().mean()
             return g
@@ -274,6 +324,15 @@ class RAIFPolicy(BasePolicy):
         metrics.update(tensors_to_floats(extra))
         return metrics, traj
 
+    def set_training_mode(self, mode: bool) -> None:
+        """As SB3's, but a no-op when the policy is already in that mode.
+
+        ``nn.Module.train`` walks every submodule (about 130 here); ``predict`` calls this on every
+        step, and the walk was a third of the acting latency.
+        """
+        if self.training != mode:
+            super().set_training_mode(mode)
+
     # ------------------------------------------------------------------ acting
     def initial_state(self, n_envs: int) -> RAIFState:
         """The recurrent state of ``n_envs`` fresh episodes (zeros; the RSSM resets at ``is_first``)."""
@@ -284,7 +343,7 @@ class RAIFPolicy(BasePolicy):
             np.zeros((n_envs, self.action_dim), np.float32),
         )
 
-    @th.no_grad()
+    @th.inference_mode()
     def act(
         self,
         obs: PyTorchObs,
@@ -306,9 +365,11 @@ class RAIFPolicy(BasePolicy):
             "stoch": th.as_tensor(state.stoch, device=device),
         }
         prev_action = th.as_tensor(state.action, device=device)
-        is_first = th.as_tensor(np.asarray(episode_start, dtype=np.float32), device=device)
+        starts = np.asarray(episode_start, dtype=bool)
+        # The reset (and the initial state it computes) only runs when some env starts an episode.
+        is_first = th.as_tensor(starts, device=device) if starts.any() else None
         embed = self.world_model.encode_obs(obs)
-        post, _ = self.world_model.rssm.obs_step(prev, prev_action, embed, is_first, sample=not deterministic)
+        post = self.world_model.rssm.posterior_step(prev, prev_action, embed, is_first, not deterministic)
         feat = self.world_model.rssm.get_feat(post)
         dist = self.behavior.actor(feat)
         action = dist.mode() if deterministic else dist.sample()

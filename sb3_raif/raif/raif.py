@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecTransposeImage
 from sb3_raif.common.buffers import SequenceReplayBuffer
 from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback, label_episode
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
+from sb3_raif.common.performance import resolve_precision, tune_cpu_allocator
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
 
@@ -66,6 +67,14 @@ class RAIF(OffPolicyAlgorithm):
     :param expert_data: seed imitation data loaded into the buffers before training: a local Minari
         dataset id or path (see ``python -m sb3_raif.experts collect``); its steps are flagged as
         expert steps, self-revised per episode, and its successful episodes also go to M+
+    :param precision: ``"auto"`` (bfloat16 autocast of the conv encoder and decoder where the device
+        runs bf16 natively, else float32), ``"float32"`` or ``"bfloat16"`` (docs/speed.md)
+    :param fused_kernels: chunked, fused information gain with its noise drawn on a worker thread
+        (``False``: the reference path; the same function)
+    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches
+    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse (about 1.6x
+        faster updates; process-wide, the process keeps its peak memory; see
+        :func:`sb3_raif.common.performance.tune_cpu_allocator`)
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
@@ -108,6 +117,10 @@ class RAIF(OffPolicyAlgorithm):
         success_discount: float = 0.4,
         failure_decay: float = 0.3,
         expert_data: str | None = None,
+        precision: str = "auto",
+        fused_kernels: bool = True,
+        compile_networks: bool = False,
+        tune_cpu_allocator: bool = True,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -162,6 +175,11 @@ class RAIF(OffPolicyAlgorithm):
         self.success_discount = success_discount
         self.failure_decay = failure_decay
         self.expert_data = expert_data
+        resolve_precision(precision, th.device("cpu"))  # a clear error for a wrong name, before any work
+        self.precision = precision
+        self.fused_kernels = fused_kernels
+        self.compile_networks = compile_networks
+        self.tune_cpu_allocator = tune_cpu_allocator
         self._requested_batch_size = batch_size
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
@@ -207,7 +225,12 @@ class RAIF(OffPolicyAlgorithm):
             use_crspp=self.use_crspp,
             use_ig=self.use_ig,
             use_actor_refresh=self.use_actor_refresh,
+            precision=getattr(self, "precision", "auto"),
+            fused_kernels=getattr(self, "fused_kernels", True),
+            compile_networks=getattr(self, "compile_networks", False),
         )
+        if getattr(self, "tune_cpu_allocator", True) and self.device.type == "cpu":
+            tune_cpu_allocator()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(
                 "use_positive_buffer=True needs a DualSequenceReplayBuffer (or subclass) as "

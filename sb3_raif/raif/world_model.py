@@ -32,6 +32,7 @@ from torch import nn
 from sb3_raif.common.buffers import SequenceSamples
 from sb3_raif.common.distributions import OneHotDist, TwoHotDist, kl_categorical, make_bins, symlog
 from sb3_raif.common.networks import MLP, LayerNormGRUCell, MultiDecoder, MultiEncoder
+from sb3_raif.common.performance import autocast
 from sb3_raif.common.presets import Preset, get_preset
 
 __all__ = [
@@ -410,6 +411,27 @@ class RSSM(LatentStateModel):
         post = {"deter": prior["deter"], "stoch": self._sample(logits, sample), "logits": logits}
         return post, prior
 
+    def posterior_step(
+        self,
+        state: Mapping[str, torch.Tensor] | None,
+        action: torch.Tensor,
+        embed: torch.Tensor,
+        is_first: torch.Tensor | None = None,
+        sample: bool = True,
+    ) -> State:
+        """The posterior of :meth:`obs_step` without its prior head: the acting path.
+
+        Acting needs ``q(s_t | h_t, o_t)`` only; skipping the prior's logits and sample saves a
+        third of the per-step RSSM work (same arguments and reset semantics as :meth:`obs_step`).
+
+        :return: posterior state ``{"deter", "stoch", "logits"}``.
+        """
+        state, action = self._reset(state, action, is_first)
+        action_proj = self.img_in_action(self._clip_action(action))
+        deter = self._transition(state["stoch"], state["deter"], action_proj)
+        logits = self._posterior_logits(deter, self.obs_out_embed(embed))
+        return {"deter": deter, "stoch": self._sample(logits, sample), "logits": logits}
+
     def observe(
         self,
         embed: torch.Tensor,
@@ -554,6 +576,29 @@ class WorldModel(nn.Module):
         self.register_buffer(
             "bins", make_bins(preset.reward_bins, preset.bins_low, preset.bins_high), persistent=False
         )
+        #: autocast dtype of the encoder and the image decoder in :meth:`loss` (``None``: float32);
+        #: the policy sets it from its ``precision``
+        self.conv_dtype: torch.dtype | None = None
+        self._compiled: dict[str, Callable[..., Any]] | None = None
+
+    def use_compiled(self, flag: bool) -> None:
+        """Run :meth:`loss`'s encoder and image decoder through ``torch.compile`` (or stop).
+
+        The compiled callables are kept outside the module tree, so ``state_dict`` keys and
+        saving are unchanged; acting keeps the eager encoder (other batch shapes).
+        """
+        if flag and self._compiled is None:
+            self._compiled = {
+                "encoder": torch.compile(self.encoder, dynamic=False),
+                "decoder": torch.compile(self.decoder.decode_images, dynamic=False),
+            }
+        elif not flag:
+            self._compiled = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(super().__getstate__())
+        state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
+        return state
 
     @property
     def feat_dim(self) -> int:
@@ -638,7 +683,13 @@ class WorldModel(nn.Module):
         """
         p = self.preset
         obs = self.preprocess(samples.obs)
-        embed, images, vectors = self.encoder(obs, return_inputs=True)
+        device = samples.action.device
+        encoder = self.encoder if self._compiled is None else self._compiled["encoder"]
+        decode_images = self.decoder.decode_images if self._compiled is None else self._compiled["decoder"]
+        # bf16 autocast covers the conv stacks only; their outputs return to float32 at once.
+        with autocast(device, self.conv_dtype):
+            embed, images, vectors = encoder(obs, return_inputs=True)
+        embed = embed.float()
         if embed_out is not None:
             embed_out["embed"] = embed
         post, prior = self.rssm.observe(embed, samples.action, samples.is_first, state)
@@ -646,8 +697,10 @@ class WorldModel(nn.Module):
         terms: dict[str, torch.Tensor] = {}
         loss = feat.new_zeros(())
         if images is not None:
-            pred = self.decoder.decode_images(feat.reshape(-1, feat.shape[-1]))
+            with autocast(device, self.conv_dtype):
+                pred = decode_images(feat.reshape(-1, feat.shape[-1]))
             assert pred is not None
+            pred = pred.float()
             # sum over channels and pixels, mean over the B*T images (one fused kernel)
             image_loss = F.mse_loss(pred, images, reduction="sum") / images.shape[0]
             terms["image_loss"] = image_loss

@@ -1,0 +1,248 @@
+"""Speed of the RAIF update: the plain float32 eager baseline against the fast configuration.
+
+Usage::
+
+    python benchmarks/speed.py                      # debug and tiny: baseline, fast, and their ratio
+    python benchmarks/speed.py --presets tiny       # one preset
+    python benchmarks/speed.py --baseline           # the baseline only
+    python benchmarks/speed.py --fast               # the fast configuration only
+    python benchmarks/speed.py --compile            # fast configuration plus torch.compile of the convs
+    python benchmarks/speed.py --dreamer            # all R-AIF parts off (the DreamerV3-style core)
+
+Configurations (RAIF arguments):
+
+* baseline: ``precision="float32", fused_kernels=False, compile_networks=False,
+  tune_cpu_allocator=False``: plain float32 eager PyTorch with the default allocator;
+* fast: ``precision="auto"`` (bf16 conv encoder/decoder where the CPU or GPU has native bf16),
+  ``fused_kernels=True``, ``tune_cpu_allocator=True`` (the RAIF defaults).
+
+Each configuration runs in a fresh Python process (the allocator setting is process-wide and
+cannot be undone, and peak RSS is per process), one after the other, never side by side: two
+CPU-heavy processes on 2 cores slow each other down several times. Per preset at its default
+``B x T`` it measures: milliseconds per full update (median) and per part (world model with
+CRSPP and the IG ensemble's own step; behaviour with the IG term; the IG alone: its training step
+plus eq. 13 forward and backward on the imagined states), acting latency per step, env steps per
+second of ``learn()`` on pixel mountain car at the default train ratio, peak RSS, and achieved
+GFLOP/s (matmul and convolution FLOPs of one update from ``torch.utils.flop_counter``, divided by
+the median update time). The output ends with one line per preset::
+
+    speed preset=tiny baseline_ms=... fast_ms=... speedup=... act_ms=...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from typing import Any
+
+CONFIGS: dict[str, dict[str, Any]] = {
+    "baseline": dict(
+        precision="float32", fused_kernels=False, compile_networks=False, tune_cpu_allocator=False
+    ),
+    "fast": dict(precision="auto", fused_kernels=True, compile_networks=False, tune_cpu_allocator=True),
+    "fast+compile": dict(
+        precision="auto", fused_kernels=True, compile_networks=True, tune_cpu_allocator=True
+    ),
+}
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+REPEATS = {"debug": 20, "tiny": 5, "small": 3, "medium": 3, "large": 2}
+LEARN_UPDATES = {"debug": 40, "tiny": 6, "small": 4, "medium": 4, "large": 2}
+
+
+def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return 1000.0 * statistics.median(times)
+
+
+DREAMER = dict(use_crspp=False, use_ig=False, use_actor_refresh=False, use_positive_buffer=False)
+
+
+def measure(preset: str, config: str, seed: int = 0, dreamer: bool = False) -> dict[str, Any]:
+    """All numbers of one preset under one configuration (run in a child process)."""
+    import gymnasium as gym
+    import torch as th
+    from torch.utils.flop_counter import FlopCounterMode
+
+    import sb3_raif  # noqa: F401
+    from sb3_raif import RAIF
+
+    kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}))
+    env = gym.make(ENV_ID)
+    fill = 1024  # at least 2 x T of every preset
+    model = RAIF(
+        "MultiCamPolicy", env, preset=preset, seed=seed, learning_starts=fill, buffer_size=20_000, **kwargs
+    )
+    model.learn(fill)  # random actions only: fills the buffer, no update yet
+    policy, buffer = model.policy, model.replay_buffer
+    policy.set_training_mode(True)
+    b, t = model.batch_size, model.sequence_length
+    repeats = REPEATS.get(preset, 3)
+
+    def full_update() -> None:
+        batch = buffer.sample(b, t)
+        starts, _ = policy.train_world_model(batch)
+        policy.train_behavior(starts, batch)
+        policy.behavior.update_slow()
+
+    out: dict[str, Any] = {
+        "preset": preset,
+        "config": config,
+        "batch": b,
+        "seq": t,
+        "threads": th.get_num_threads(),
+    }
+    out["update_ms"] = _median_ms(full_update, repeats, warmup=2)
+    samples = buffer.sample(b, t)
+    starts, _ = policy.train_world_model(samples)
+    out["world_model_ms"] = _median_ms(lambda: policy.train_world_model(samples), repeats)
+    out["behavior_ms"] = _median_ms(lambda: policy.train_behavior(starts, samples), repeats)
+    if policy.info_gain is not None:
+        out["ig_ms"] = _median_ms(lambda: _info_gain_step(policy, starts, samples), repeats)
+    with FlopCounterMode(display=False) as counter:
+        full_update()
+    out["gflop_per_update"] = counter.get_total_flops() / 1e9
+    out["gflops"] = out["gflop_per_update"] / (out["update_ms"] / 1000.0)
+
+    obs, _ = env.reset(seed=seed)
+    state = None
+
+    def act() -> None:
+        nonlocal state
+        _, state = model.predict(obs, state=state, deterministic=False)
+
+    out["act_ms"] = _median_ms(act, 300, warmup=20)
+    # learn() at the default train ratio: env steps, acting and updates together.
+    steps = int(LEARN_UPDATES.get(preset, 4) * b * t / model.train_ratio)
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    out["learn_steps_per_s"] = steps / (time.perf_counter() - start)
+    out["learn_steps"] = steps
+    out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return out
+
+
+def _info_gain_step(policy, starts, samples) -> None:
+    """The IG's own cost: its training step and eq. 13 forward + backward on H x B x T states."""
+    import torch as th
+
+    from sb3_raif.common.networks import frozen
+
+    ens = policy.info_gain
+    feat, action, target, valid = ens.training_pairs(starts, samples.action, samples.is_first)
+    loss, _ = ens.loss(feat, action, target, mask=valid)
+    policy.info_gain_optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    policy.info_gain_optimizer.step()
+    h = policy.preset.imagination_horizon
+    n = samples.action.shape[0] * samples.action.shape[1]
+    imagined = th.randn(h, n, ens.feat_dim, requires_grad=True)
+    actions = th.rand(h, n, ens.action_dim, requires_grad=True)
+    with frozen(ens):
+        ens.info_gain(imagined, actions, fused=policy.fused_kernels).mean().backward()
+
+
+def _run_child(preset: str, config: str, dreamer: bool) -> dict[str, Any]:
+    cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, "--presets", preset]
+    cmd += ["--dreamer"] if dreamer else []
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        raise RuntimeError(f"{config} run for {preset} failed:\n{done.stderr[-4000:]}")
+    return json.loads(lines[-1])
+
+
+def _print_row(r: dict[str, Any]) -> None:
+    ig = f"{r['ig_ms']:8.1f}" if "ig_ms" in r else f"{'-':>8s}"
+    print(
+        f"{r['preset']:7s} {r['config']:13s} {r['batch']:>3d} x {r['seq']:<3d} {r['update_ms']:9.1f} "
+        f"{r['world_model_ms']:8.1f} {r['behavior_ms']:9.1f} {ig} {r['act_ms']:7.2f} "
+        f"{r['learn_steps_per_s']:9.1f} {r['peak_rss_mb']:8.0f} {r['gflops']:8.1f}",
+        flush=True,
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--presets", nargs="+", default=["debug", "tiny"])
+    mode = parser.add_mutually_exclusive_group()
+    mode.add_argument("--baseline", action="store_true", help="measure the float32 eager baseline only")
+    mode.add_argument("--fast", action="store_true", help="measure the fast configuration only")
+    parser.add_argument(
+        "--compile", action="store_true", help="fast configuration with torch.compile of the convs"
+    )
+    parser.add_argument("--dreamer", action="store_true", help="all R-AIF parts off (DreamerV3-style core)")
+    parser.add_argument("--json", default=None, help="also write all results to this JSON file")
+    parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+
+    if args._child is not None:
+        if args._child not in CONFIGS:
+            parser.error(f"unknown configuration {args._child!r}; valid: {', '.join(CONFIGS)}")
+        print(json.dumps(measure(args.presets[0], args._child, dreamer=args.dreamer)), flush=True)
+        return
+
+    fast = "fast+compile" if args.compile else "fast"
+    configs = ["baseline"] if args.baseline else [fast] if args.fast else ["baseline", fast]
+    import torch as th
+
+    agent = "R-AIF parts off (dreamer)" if args.dreamer else "R-AIF with all parts on"
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {ENV_ID}, {agent}")
+    header = (
+        "preset",
+        "config",
+        "B x T",
+        "update",
+        "wm+crspp",
+        "behaviour",
+        "ig",
+        "act",
+        "learn/s",
+        "rss MB",
+        "GFLOP/s",
+    )
+    print("{:7s} {:13s} {:>9s} {:>9s} {:>8s} {:>9s} {:>8s} {:>7s} {:>9s} {:>8s} {:>8s}".format(*header))
+    print("(milliseconds unless noted; learn/s = env steps per second of learn() at the default train ratio)")
+    results: list[dict[str, Any]] = []
+    for preset in args.presets:
+        rows = {}
+        for config in configs:
+            rows[config] = _run_child(preset, config, args.dreamer)
+            results.append(rows[config])
+            _print_row(rows[config])
+    summary = []
+    for preset in args.presets:
+        by_config = {r["config"]: r for r in results if r["preset"] == preset}
+        base = by_config.get("baseline")
+        quick = by_config.get(fast)
+        parts = [f"speed preset={preset}"]
+        if base is not None:
+            parts.append(f"baseline_ms={base['update_ms']:.1f}")
+        if quick is not None:
+            parts.append(f"fast_ms={quick['update_ms']:.1f}")
+        if base is not None and quick is not None:
+            parts.append(f"speedup={base['update_ms'] / quick['update_ms']:.2f}")
+        parts.append(f"act_ms={(quick or base)['act_ms']:.2f}")  # type: ignore[index]
+        summary.append(" ".join(parts))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(results, f, indent=2)
+    for line in summary:
+        print(line)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,207 @@
+"""Speed settings of the update: bf16 autocast, the CPU allocator, background random numbers.
+
+What each one buys was measured with ``benchmarks/speed.py`` (tiny preset, 16 x 64 batch, 2-core
+AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are used:
+
+* :func:`tune_cpu_allocator`: glibc's ``malloc`` serves every block above 32 MB with a fresh
+  ``mmap`` and unmaps it on ``free``, so each large activation of the update (a 1,024-frame
+  batch of conv feature maps is 67 MB) is page-faulted and zeroed anew on every update; a 67 MB
+  ``clone`` took 4x as long as a copy into an existing tensor. Keeping freed memory in the heap
+  made the whole update about 1.6x faster on CPU. It is process-wide and cannot be undone (the
+  process keeps its peak heap), so it is applied once, on CPU only, and can be switched off.
+* :func:`resolve_precision`: bfloat16 autocast for the convolutional encoder and decoder only
+  (oneDNN runs them on AMX tiles); the recurrent scans, heads and losses stay float32, where
+  autocast measured slower (many small ops, each with a cast) and where the distributions need
+  float32 anyway.
+* :class:`BackgroundNormal`: the information gain needs ``members x H*B*T x stoch*classes``
+  standard normals per update (33.5 M at the tiny preset, 150 ms on one core with PyTorch's CPU
+  generator, which is single-threaded). Drawn on a worker thread while the world model's
+  sequential RSSM scans keep only one core busy, they cost almost nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import ctypes.util
+import functools
+import logging
+import os
+import sys
+import threading
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import torch
+
+__all__ = [
+    "MIN_BF16_CONV_DEPTH",
+    "PRECISIONS",
+    "BackgroundNormal",
+    "autocast",
+    "bf16_supported",
+    "resolve_precision",
+    "tune_cpu_allocator",
+]
+
+logger = logging.getLogger("sb3_raif.performance")
+
+#: Values accepted by ``precision``.
+PRECISIONS = ("auto", "float32", "bfloat16")
+
+# glibc mallopt parameters (malloc.h).
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+_allocator_tuned = False
+_allocator_lock = threading.Lock()
+
+
+def tune_cpu_allocator() -> bool:
+    """Make glibc ``malloc`` keep freed memory for reuse instead of returning it to the OS.
+
+    Sets ``M_MMAP_MAX = 0`` (large blocks come from the heap, not from a fresh ``mmap`` each
+    time) and the largest trim threshold (2 GB: freed heap memory is not given back), as starting
+    Python with ``MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=2147483647`` would. The process then keeps
+    its peak memory until it exits (PyTorch's CUDA allocator behaves the same way on GPU).
+    Idempotent; does nothing off Linux/glibc.
+
+    :return: whether the allocator is tuned (now or by an earlier call).
+    """
+    global _allocator_tuned
+    with _allocator_lock:
+        if _allocator_tuned:
+            return True
+        if not sys.platform.startswith("linux"):
+            return False
+        try:
+            libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            mallopt = libc.mallopt
+        except (OSError, AttributeError):  # musl and other libcs have no mallopt
+            return False
+        mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+        mallopt.restype = ctypes.c_int
+        # mallopt takes an int; 2**31 - 1 bytes is the largest trim threshold it can hold, far
+        # above any single free the update does, so the heap is effectively never trimmed.
+        ok = mallopt(_M_MMAP_MAX, 0) == 1 and mallopt(_M_TRIM_THRESHOLD, 2**31 - 1) == 1
+        _allocator_tuned = bool(ok)
+        if ok:
+            logger.info("glibc malloc tuned for the update (no mmap for large blocks, no trimming)")
+        return _allocator_tuned
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether ``device`` runs bfloat16 matmuls and convolutions natively.
+
+    CPU: AVX512-BF16 or AMX (oneDNN's bf16 kernels; without them bf16 is emulated and slower
+    than float32). CUDA: compute capability 8.0 (Ampere) or newer.
+    """
+    if device.type == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported(including_emulation=False)
+    if device.type == "cpu":
+        return _cpu_has_bf16()
+    return False
+
+
+@functools.lru_cache(maxsize=1)
+def _cpu_has_bf16() -> bool:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="ignore") as f:
+            flags = next((line for line in f if line.startswith("flags")), "")
+    except OSError:
+        return False
+    return any(flag in flags.split() for flag in ("avx512_bf16", "amx_bf16"))
+
+
+#: ``precision="auto"`` uses bf16 from this first-stage conv depth on: at the tiny preset's 16
+#: channels the update was 1.2x faster in bf16, at the debug preset's 4 it was 1.25x slower
+#: (casts cost more than the small convs gain; AMX tiles are 16 rows wide).
+MIN_BF16_CONV_DEPTH = 16
+
+
+def resolve_precision(
+    precision: str, device: torch.device, conv_depth: int | None = None
+) -> torch.dtype | None:
+    """The autocast dtype of the conv encoder/decoder for a ``precision`` setting.
+
+    :param precision: ``"auto"`` (bfloat16 where :func:`bf16_supported` and the convs are at least
+        :data:`MIN_BF16_CONV_DEPTH` channels deep, else float32), ``"float32"`` or ``"bfloat16"``.
+    :param device: the training device.
+    :param conv_depth: channels of the first conv stage (``Preset.cnn_depth``); ``None`` for a model
+        without images (``"auto"`` then means float32).
+    :return: ``torch.bfloat16``, or ``None`` for plain float32.
+    :raises ValueError: for another value.
+    """
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}; got {precision!r}")
+    if precision == "float32":
+        return None
+    if precision == "bfloat16":
+        return torch.bfloat16
+    if conv_depth is None or conv_depth < MIN_BF16_CONV_DEPTH:
+        return None
+    return torch.bfloat16 if bf16_supported(device) else None
+
+
+@contextlib.contextmanager
+def autocast(device: torch.device, dtype: torch.dtype | None) -> Iterator[None]:
+    """``torch.autocast`` on ``device`` with ``dtype``; a no-op for ``dtype=None``."""
+    if dtype is None:
+        yield
+        return
+    with torch.autocast(device.type, dtype=dtype):
+        yield
+
+
+_executor: ThreadPoolExecutor | None = None
+_executor_lock = threading.Lock()
+
+
+def _worker() -> ThreadPoolExecutor:
+    global _executor
+    with _executor_lock:
+        if _executor is None:
+            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sb3_raif_rng")
+        return _executor
+
+
+def _lower_thread_priority() -> None:
+    """Nice the calling worker thread to 19 (Linux): it then runs on cores the update leaves idle
+    instead of taking one from the OpenMP threads of a convolution, which would stall them all."""
+    if not sys.platform.startswith("linux") or getattr(_thread_state, "niced", False):
+        return
+    with contextlib.suppress(OSError, AttributeError):
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
+    _thread_state.niced = True
+
+
+_thread_state = threading.local()
+
+
+class BackgroundNormal:
+    """Standard normal noise of a known shape, drawn on a worker thread ahead of its use.
+
+    The worker uses its own ``torch.Generator`` seeded from the default generator when the draw
+    is started, so results are reproducible under ``torch.manual_seed`` (but differ from drawing
+    the same noise with ``torch.randn`` on the default generator). PyTorch releases the GIL inside
+    the draw, so the main thread keeps working meanwhile.
+
+    :param shape: noise shape.
+    :param dtype: floating dtype.
+    """
+
+    def __init__(self, shape: tuple[int, ...], dtype: torch.dtype = torch.float32) -> None:
+        self.shape = tuple(int(d) for d in shape)
+        self.dtype = dtype
+        seed = int(torch.randint(0, 2**62, (1,)).item())
+        self._future: Future[torch.Tensor] = _worker().submit(self._draw, seed)
+
+    def _draw(self, seed: int) -> torch.Tensor:
+        _lower_thread_priority()
+        generator = torch.Generator()
+        generator.manual_seed(seed)
+        return torch.empty(self.shape, dtype=self.dtype).normal_(generator=generator)
+
+    def take(self, shape: tuple[int, ...]) -> torch.Tensor | None:
+        """The noise if it has ``shape``, else ``None`` (the caller then draws its own)."""
+        noise = self._future.result()
+        return noise if tuple(noise.shape) == tuple(shape) else None

@@ -1,0 +1,184 @@
+"""The fast configuration computes what the float32 reference path computes (issue: speed).
+
+Tolerances. The fused information gain is the same arithmetic in another order, so it is checked
+in float64 to 1e-10. bfloat16 keeps 8 significant bits, so one rounding moves a value by at most
+2**-9 (0.2 %); the conv stacks renormalise after every layer (LayerNorm), which keeps the error
+from compounding, and the measured relative differences of the world-model loss terms on a fixed
+batch were 2e-5 to 4e-3 (debug and tiny presets, untrained). The largest is the KL: a handful of
+one-hot posterior samples flip (the same uniform draws meet logits that differ at the 1e-3 level).
+The test allows 2 % (5x the largest measured) and a gradient cosine of 0.95 (measured 0.98-0.998).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch as th
+
+import sb3_raif  # noqa: F401
+from sb3_raif import RAIF
+from sb3_raif.common import performance
+from sb3_raif.common.presets import get_preset
+from sb3_raif.raif import policies
+from sb3_raif.raif.info_gain import IG_CHUNK, InfoGainEnsemble
+
+ENV = "sb3_raif/PixelMountainCar-v0"
+
+
+@pytest.mark.parametrize("layers", [2, 0])
+def test_fused_info_gain_matches_reference(layers):
+    th.manual_seed(0)
+    preset = get_preset("debug", ig_layers=layers, stoch=8, classes=8)
+    ens = InfoGainEnsemble(40, 2, 64, preset).double()
+    rows = 3 * IG_CHUNK + 17  # several chunks and a ragged last one
+    feat = th.randn(3, rows // 3 + 1, 40, dtype=th.float64)[:, : rows // 3].clone().requires_grad_(True)
+    action = th.randn(3, rows // 3, 2, dtype=th.float64, requires_grad=True)
+    noise = th.randn(ens.noise_shape(feat.shape[0] * feat.shape[1]), dtype=th.float64)
+    weights = th.linspace(-1.0, 2.0, feat.shape[0] * feat.shape[1], dtype=th.float64).reshape(feat.shape[:2])
+    results = []
+    for fused in (False, True):
+        ens.zero_grad()
+        feat.grad = action.grad = None
+        ig = ens.info_gain(feat, action, noise=noise, fused=fused)
+        (ig * weights).sum().backward()
+        grads = [feat.grad.clone(), action.grad.clone(), *(p.grad.clone() for p in ens.parameters())]
+        results.append([ig.detach().clone(), *grads])
+    for ref, fast in zip(*results):
+        assert th.allclose(ref, fast, rtol=0, atol=1e-10)
+
+
+def test_info_gain_rejects_wrong_noise_shape():
+    ens = InfoGainEnsemble(10, 1, 16, get_preset("debug"))
+    with pytest.raises(ValueError, match="noise must have shape"):
+        ens.info_gain(th.randn(5, 10), th.randn(5, 1), noise=th.randn(2, 5, 16))
+
+
+def _pair(preset: str, **overrides):
+    kwargs = dict(preset=preset, seed=0, learning_starts=256, buffer_size=2_000, **overrides)
+    reference = RAIF("MultiCamPolicy", ENV, precision="float32", fused_kernels=False, **kwargs)
+    reference.learn(256)  # random actions: fills the buffer, no update
+    fast = RAIF("MultiCamPolicy", ENV, precision="bfloat16", fused_kernels=True, **kwargs)
+    fast.policy.load_state_dict(reference.policy.state_dict())
+    np.random.seed(0)  # noqa: NPY002 (the buffer samples with numpy's global RNG, as SB3's do)
+    samples = reference.replay_buffer.sample(reference.batch_size, reference.sequence_length)
+    return reference, fast, samples
+
+
+def _world_model_loss(model: RAIF, samples, dtype):
+    wm = model.policy.world_model
+    wm.conv_dtype = dtype
+    th.manual_seed(1)
+    loss, _, metrics = wm.loss(samples)
+    wm.zero_grad(set_to_none=True)
+    loss.backward()
+    grad = th.cat([p.grad.flatten() for p in wm.parameters() if p.grad is not None])
+    return metrics, grad
+
+
+@pytest.mark.parametrize("preset", ["debug", "tiny"])
+def test_bf16_world_model_loss_matches_float32(preset):
+    reference, fast, samples = _pair(preset, batch_size=4, sequence_length=16)
+    ref_metrics, ref_grad = _world_model_loss(reference, samples, None)
+    fast_metrics, fast_grad = _world_model_loss(fast, samples, th.bfloat16)
+    for key in ("image_loss", "reward_loss", "cont_loss", "kl", "post_entropy", "prior_entropy", "loss"):
+        ref, got = ref_metrics[f"world_model/{key}"], fast_metrics[f"world_model/{key}"]
+        assert got == pytest.approx(ref, rel=0.02, abs=1e-4), key
+    cosine = th.nn.functional.cosine_similarity(ref_grad, fast_grad, dim=0)
+    assert cosine > 0.95
+    # and the bf16 path really ran in bf16 (a float32 run gives bit-identical losses)
+    assert fast_metrics["world_model/image_loss"] != ref_metrics["world_model/image_loss"]
+
+
+def test_fused_behaviour_losses_match_reference():
+    reference, fast, samples = _pair("debug")
+    starts, _ = reference.policy.train_world_model(samples)
+    fast.policy.load_state_dict(reference.policy.state_dict())  # the same weights after that step
+    out = []
+    for model in (reference, fast):
+        policy = model.policy
+        policy._ig_noise = None  # draw the IG noise in place, from the default generator
+        flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in starts.items()}
+        pref = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")}
+        th.manual_seed(2)
+        actor_loss, critic_loss, metrics, _ = policy.behavior.losses(
+            policy.world_model,
+            {k: flat[k] for k in ("deter", "stoch", "logits")},
+            objective_fn=policy._objective_fn(pref),
+            start_cont=samples.cont.reshape(-1),
+            frozen_modules=[policy.crspp, policy.info_gain],
+        )
+        out.append(
+            (float(actor_loss.detach()), float(critic_loss.detach()), metrics["behavior/imag_objective"])
+        )
+    for ref, got in zip(*out):
+        assert got == pytest.approx(ref, rel=1e-4, abs=1e-6)
+
+
+def test_ig_noise_is_prefetched_and_consumed(monkeypatch):
+    monkeypatch.setattr(policies, "_MIN_PREFETCH_NOISE", 1)  # the debug preset's noise is small
+    model = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=64, buffer_size=500)
+    model.learn(64)
+    policy = model.policy
+    samples = model.replay_buffer.sample(model.batch_size, model.sequence_length)
+    starts, _ = policy.train_world_model(samples)
+    assert policy._ig_noise is not None
+    policy.train_behavior(starts, samples)
+    assert policy._ig_noise is None  # taken by the IG term of this update
+
+
+def test_background_normal_is_reproducible_and_checks_shape():
+    th.manual_seed(5)
+    first = performance.BackgroundNormal((3, 7)).take((3, 7))
+    th.manual_seed(5)
+    second = performance.BackgroundNormal((3, 7)).take((3, 7))
+    assert first is not None and th.equal(first, second)
+    assert abs(float(performance.BackgroundNormal((400, 500)).take((400, 500)).std()) - 1.0) < 0.01
+    assert performance.BackgroundNormal((2, 2)).take((4,)) is None
+
+
+def test_precision_names_are_checked():
+    with pytest.raises(ValueError, match="precision must be one of auto, float32, bfloat16"):
+        performance.resolve_precision("float16", th.device("cpu"))
+    with pytest.raises(ValueError, match="precision must be one of"):
+        RAIF("MultiCamPolicy", ENV, preset="debug", precision="fp16")
+    assert performance.resolve_precision("float32", th.device("cpu")) is None
+    assert performance.resolve_precision("bfloat16", th.device("cpu")) is th.bfloat16
+    cpu = th.device("cpu")
+    auto = performance.resolve_precision("auto", cpu, conv_depth=16)
+    assert auto is (th.bfloat16 if performance.bf16_supported(cpu) else None)
+    assert performance.resolve_precision("auto", cpu, conv_depth=4) is None  # small convs: float32 pays
+    assert performance.resolve_precision("auto", cpu, conv_depth=None) is None  # no images
+
+
+def test_tune_cpu_allocator_is_idempotent():
+    first = performance.tune_cpu_allocator()
+    assert performance.tune_cpu_allocator() is first
+
+
+def test_speed_settings_survive_save_and_load(tmp_path):
+    model = RAIF(
+        "MultiCamPolicy",
+        ENV,
+        preset="debug",
+        seed=0,
+        precision="float32",
+        fused_kernels=False,
+        learning_starts=16,
+    )
+    model.save(tmp_path / "agent")
+    loaded = RAIF.load(tmp_path / "agent")
+    assert loaded.policy.precision == "float32"
+    assert loaded.policy.fused_kernels is False
+    assert loaded.precision == "float32"
+
+
+def test_acting_skips_mode_switch_when_unchanged(monkeypatch):
+    model = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=16)
+    obs, _ = model.env.reset(), None
+    model.policy.set_training_mode(False)
+    calls = []
+    monkeypatch.setattr(th.nn.Module, "train", lambda self, mode=True: calls.append(mode) or self)
+    model.predict(obs[0] if isinstance(obs, tuple) else obs)
+    assert calls == []
+    model.policy.set_training_mode(True)
+    assert calls == [True]
