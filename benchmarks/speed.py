@@ -6,7 +6,8 @@ Usage::
     python benchmarks/speed.py --presets tiny       # one preset
     python benchmarks/speed.py --baseline           # the baseline only
     python benchmarks/speed.py --fast               # the fast configuration only
-    python benchmarks/speed.py --compile            # fast configuration plus torch.compile of the convs
+    python benchmarks/speed.py --no-compile         # the fast configuration without torch.compile
+    python benchmarks/speed.py --all                # baseline, fast and fast+compile
     python benchmarks/speed.py --dreamer            # all R-AIF parts off (the DreamerV3-style core)
 
 Configurations (RAIF arguments):
@@ -14,11 +15,14 @@ Configurations (RAIF arguments):
 * baseline: ``precision="float32", fused_kernels=False, compile_networks=False,
   tune_cpu_allocator=False``: plain float32 eager PyTorch with the default allocator;
 * fast: ``precision="auto"`` (bf16 conv encoder/decoder where the CPU or GPU has native bf16),
-  ``fused_kernels=True``, ``tune_cpu_allocator=True`` (the RAIF defaults).
+  ``fused_kernels=True`` (the RAIF defaults);
+* fast+compile: fast plus ``compile_networks=True`` (``torch.compile`` of the conv stacks and the
+  IG kernels): the fastest configuration, measured by default when a C++ compiler is found.
 
 Each configuration runs in a fresh Python process (the allocator setting is process-wide and
 cannot be undone, and peak RSS is per process), one after the other, never side by side: two
-CPU-heavy processes on 2 cores slow each other down several times. Per preset at its default
+CPU-heavy processes on 2 cores slow each other down several times. The configurations alternate
+for ``--rounds`` rounds and every number is the median over them. Per preset at its default
 ``B x T`` it measures: milliseconds per full update (median) and per part (world model with
 CRSPP and the IG ensemble's own step; behaviour with the IG term; the IG alone: its training step
 plus eq. 13 forward and backward on the imagined states), acting latency per step, env steps per
@@ -35,20 +39,20 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
 import time
 from typing import Any
 
+_FAST = dict(precision="auto", fused_kernels=True, tune_cpu_allocator=False)
 CONFIGS: dict[str, dict[str, Any]] = {
     "baseline": dict(
-        precision="float32", fused_kernels=False, compile_networks=False, tune_cpu_allocator=False
+        precision="float32", fused_kernels=False, tune_cpu_allocator=False, compile_networks=False
     ),
-    "fast": dict(precision="auto", fused_kernels=True, compile_networks=False, tune_cpu_allocator=True),
-    "fast+compile": dict(
-        precision="auto", fused_kernels=True, compile_networks=True, tune_cpu_allocator=True
-    ),
+    "fast": dict(_FAST, compile_networks=False),
+    "fast+compile": dict(_FAST, compile_networks=True),
 }
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 REPEATS = {"debug": 20, "tiny": 5, "small": 3, "medium": 3, "large": 2}
@@ -150,7 +154,8 @@ def _info_gain_step(policy, starts, samples) -> None:
     imagined = th.randn(h, n, ens.feat_dim, requires_grad=True)
     actions = th.rand(h, n, ens.action_dim, requires_grad=True)
     with frozen(ens):
-        ens.info_gain(imagined, actions, fused=policy.fused_kernels).mean().backward()
+        ig = ens.info_gain(imagined, actions, fused=policy.fused_kernels, compiled=policy.compile_networks)
+        ig.mean().backward()
 
 
 def _run_child(preset: str, config: str, dreamer: bool) -> dict[str, Any]:
@@ -161,6 +166,16 @@ def _run_child(preset: str, config: str, dreamer: bool) -> dict[str, Any]:
     if done.returncode != 0 or not lines:
         raise RuntimeError(f"{config} run for {preset} failed:\n{done.stderr[-4000:]}")
     return json.loads(lines[-1])
+
+
+def _median_row(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per-number median over the rounds of one configuration (the rounds kept under ``runs``)."""
+    out = dict(rows[0])
+    for key, value in rows[0].items():
+        if isinstance(value, float):
+            out[key] = statistics.median(r[key] for r in rows)
+    out["runs"] = rows
+    return out
 
 
 def _print_row(r: dict[str, Any]) -> None:
@@ -185,6 +200,13 @@ def main(argv: list[str] | None = None) -> None:
         "--compile", action="store_true", help="fast configuration with torch.compile of the convs"
     )
     parser.add_argument("--dreamer", action="store_true", help="all R-AIF parts off (DreamerV3-style core)")
+    parser.add_argument(
+        "--rounds",
+        type=int,
+        default=2,
+        help="alternate the configurations this many times and report medians (this VM's speed drifts "
+        "by up to 15 %% between runs, so the configurations are interleaved)",
+    )
     parser.add_argument("--json", default=None, help="also write all results to this JSON file")
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -195,8 +217,11 @@ def main(argv: list[str] | None = None) -> None:
         print(json.dumps(measure(args.presets[0], args._child, dreamer=args.dreamer)), flush=True)
         return
 
-    fast = "fast+compile" if args.compile else "fast"
+    has_compiler = any(shutil.which(cc) for cc in ("g++", "c++", "clang++"))  # torch.compile on CPU
+    fast = "fast" if args.no_compile or not has_compiler else "fast+compile"
     configs = ["baseline"] if args.baseline else [fast] if args.fast else ["baseline", fast]
+    if args.all:
+        configs = ["baseline", "fast", "fast+compile"]
     import torch as th
 
     agent = "R-AIF parts off (dreamer)" if args.dreamer else "R-AIF with all parts on"
@@ -218,11 +243,14 @@ def main(argv: list[str] | None = None) -> None:
     print("(milliseconds unless noted; learn/s = env steps per second of learn() at the default train ratio)")
     results: list[dict[str, Any]] = []
     for preset in args.presets:
-        rows = {}
+        runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
+        for _ in range(max(args.rounds, 1)):
+            for config in configs:
+                runs[config].append(_run_child(preset, config, args.dreamer))
         for config in configs:
-            rows[config] = _run_child(preset, config, args.dreamer)
-            results.append(rows[config])
-            _print_row(rows[config])
+            row = _median_row(runs[config])
+            results.append(row)
+            _print_row(row)
     summary = []
     for preset in args.presets:
         by_config = {r["config"]: r for r in results if r["preset"] == preset}
@@ -236,6 +264,8 @@ def main(argv: list[str] | None = None) -> None:
         if base is not None and quick is not None:
             parts.append(f"speedup={base['update_ms'] / quick['update_ms']:.2f}")
         parts.append(f"act_ms={(quick or base)['act_ms']:.2f}")  # type: ignore[index]
+        if quick is not None:
+            parts.append(f"fast_config={fast}")
         summary.append(" ".join(parts))
     if args.json:
         with open(args.json, "w", encoding="utf-8") as f:

@@ -11,6 +11,8 @@ The test allows 2 % (5x the largest measured) and a gradient cosine of 0.95 (mea
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 import torch as th
@@ -19,17 +21,31 @@ import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
 from sb3_raif.common import performance
 from sb3_raif.common.presets import get_preset
-from sb3_raif.raif import policies
 from sb3_raif.raif.info_gain import IG_CHUNK, InfoGainEnsemble
 
 ENV = "sb3_raif/PixelMountainCar-v0"
 
 
-@pytest.mark.parametrize("layers", [2, 0])
-def test_fused_info_gain_matches_reference(layers):
+HAS_COMPILER = shutil.which("g++") is not None or shutil.which("c++") is not None
+
+
+@pytest.mark.parametrize(
+    ("layers", "frozen_weights", "compiled"),
+    [
+        (2, False, False),
+        (0, False, False),
+        (2, True, False),  # the behaviour case: only the input gradients are needed
+        pytest.param(2, True, True, marks=pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")),
+    ],
+)
+def test_fused_info_gain_matches_reference(layers, frozen_weights, compiled):
     th.manual_seed(0)
     preset = get_preset("debug", ig_layers=layers, stoch=8, classes=8)
     ens = InfoGainEnsemble(40, 2, 64, preset).double()
+    ens.w_mean.requires_grad_(not frozen_weights)
+    ens.b_mean.requires_grad_(not frozen_weights)
+    ens.w_std.requires_grad_(not frozen_weights)
+    ens.b_std.requires_grad_(not frozen_weights)
     rows = 3 * IG_CHUNK + 17  # several chunks and a ragged last one
     feat = th.randn(3, rows // 3 + 1, 40, dtype=th.float64)[:, : rows // 3].clone().requires_grad_(True)
     action = th.randn(3, rows // 3, 2, dtype=th.float64, requires_grad=True)
@@ -39,9 +55,10 @@ def test_fused_info_gain_matches_reference(layers):
     for fused in (False, True):
         ens.zero_grad()
         feat.grad = action.grad = None
-        ig = ens.info_gain(feat, action, noise=noise, fused=fused)
+        ig = ens.info_gain(feat, action, noise=noise, fused=fused, compiled=compiled and fused)
         (ig * weights).sum().backward()
-        grads = [feat.grad.clone(), action.grad.clone(), *(p.grad.clone() for p in ens.parameters())]
+        params = [p for p in ens.parameters() if p.requires_grad]
+        grads = [feat.grad.clone(), action.grad.clone(), *(p.grad.clone() for p in params)]
         results.append([ig.detach().clone(), *grads])
     for ref, fast in zip(*results):
         assert th.allclose(ref, fast, rtol=0, atol=1e-10)
@@ -89,14 +106,16 @@ def test_bf16_world_model_loss_matches_float32(preset):
     assert fast_metrics["world_model/image_loss"] != ref_metrics["world_model/image_loss"]
 
 
-def test_fused_behaviour_losses_match_reference():
+def test_fused_behaviour_losses_match_reference(monkeypatch):
+    # The multi-threaded noise draws other numbers than torch.randn: draw on the default generator
+    # here so both paths see the same noise (the kernel itself is checked in float64 above).
+    monkeypatch.setattr(performance, "MIN_PARALLEL_NORMALS", 2**62)
     reference, fast, samples = _pair("debug")
     starts, _ = reference.policy.train_world_model(samples)
     fast.policy.load_state_dict(reference.policy.state_dict())  # the same weights after that step
     out = []
     for model in (reference, fast):
         policy = model.policy
-        policy._ig_noise = None  # draw the IG noise in place, from the default generator
         flat = {k: v.reshape(-1, *v.shape[2:]) for k, v in starts.items()}
         pref = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")}
         th.manual_seed(2)
@@ -114,26 +133,24 @@ def test_fused_behaviour_losses_match_reference():
         assert got == pytest.approx(ref, rel=1e-4, abs=1e-6)
 
 
-def test_ig_noise_is_prefetched_and_consumed(monkeypatch):
-    monkeypatch.setattr(policies, "_MIN_PREFETCH_NOISE", 1)  # the debug preset's noise is small
-    model = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=64, buffer_size=500)
-    model.learn(64)
-    policy = model.policy
-    samples = model.replay_buffer.sample(model.batch_size, model.sequence_length)
-    starts, _ = policy.train_world_model(samples)
-    assert policy._ig_noise is not None
-    policy.train_behavior(starts, samples)
-    assert policy._ig_noise is None  # taken by the IG term of this update
-
-
-def test_background_normal_is_reproducible_and_checks_shape():
-    th.manual_seed(5)
-    first = performance.BackgroundNormal((3, 7)).take((3, 7))
-    th.manual_seed(5)
-    second = performance.BackgroundNormal((3, 7)).take((3, 7))
-    assert first is not None and th.equal(first, second)
-    assert abs(float(performance.BackgroundNormal((400, 500)).take((400, 500)).std()) - 1.0) < 0.01
-    assert performance.BackgroundNormal((2, 2)).take((4,)) is None
+def test_parallel_randn_is_standard_normal_and_reproducible(monkeypatch):
+    monkeypatch.setattr(performance, "MIN_PARALLEL_NORMALS", 1)
+    threads = th.get_num_threads()
+    th.set_num_threads(2)
+    try:
+        th.manual_seed(5)
+        first = performance.randn((3, 1001))
+        th.manual_seed(5)
+        second = performance.randn((3, 1001))
+        assert th.equal(first, second)
+        th.manual_seed(6)
+        assert not th.equal(first, performance.randn((3, 1001)))
+        big = performance.randn((1000, 1000))
+        assert abs(float(big.mean())) < 0.005 and abs(float(big.std()) - 1.0) < 0.005
+        halves = big.view(-1).chunk(2)  # the threads' parts are independent streams
+        assert abs(float(th.corrcoef(th.stack(halves))[0, 1])) < 0.005
+    finally:
+        th.set_num_threads(threads)
 
 
 def test_precision_names_are_checked():

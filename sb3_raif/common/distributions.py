@@ -171,8 +171,46 @@ def unimix_probs(logits: torch.Tensor, unimix: float = 0.01) -> torch.Tensor:
         raise ValueError(f"unimix must be in [0, 1), got {unimix}")
     probs = torch.softmax(logits, dim=-1)
     if unimix > 0.0:
-        probs = (1.0 - unimix) * probs + unimix / logits.shape[-1]
+        # in place on the product (mul's backward does not need its output): one pass less
+        probs = probs.mul(1.0 - unimix).add_(unimix / logits.shape[-1])
     return probs
+
+
+class _StraightThrough(torch.autograd.Function):
+    """``onehot`` in the forward pass, the gradient of ``probs`` in the backward pass.
+
+    The value and gradient of ``onehot + probs - sg(probs)`` (Bengio et al. 2013) without its two
+    full-size elementwise passes (the RSSM samples ``(N, stoch, classes)`` latents at every step).
+    """
+
+    @staticmethod
+    def forward(ctx, onehot: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
+        return onehot.view_as(onehot)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[None, torch.Tensor]:  # type: ignore[override]
+        return None, grad
+
+
+def straight_through(onehot: torch.Tensor, probs: torch.Tensor) -> torch.Tensor:
+    """``onehot`` carrying the gradient of ``probs`` (plain ``onehot`` when no gradient is needed).
+
+    :param onehot: ``(..., classes)`` one-hot values (no gradient).
+    :param probs: ``(..., classes)`` probabilities they were drawn from.
+    """
+    if probs.requires_grad and torch.is_grad_enabled():
+        return _StraightThrough.apply(onehot, probs)
+    return onehot
+
+
+def onehot_from_index(index: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
+    """One-hot ``(..., classes)`` of ``index`` ``(...)`` in the dtype and shape of ``like``.
+
+    A float zeros + scatter: ``F.one_hot`` builds an int64 tensor first and then needs a cast.
+    """
+    return torch.zeros_like(like, memory_format=torch.contiguous_format).scatter_(
+        -1, index.unsqueeze(-1), 1.0
+    )
 
 
 class OneHotDist:
@@ -192,8 +230,17 @@ class OneHotDist:
             raise ValueError(f"logits must have shape (..., stoch, classes), got {tuple(logits.shape)}")
         self.unimix = unimix
         self.probs = unimix_probs(logits, unimix)
-        # Logits of the mixed distribution; the probabilities are floored, so the log is finite.
-        self.logits = torch.log(self.probs)
+        self._logits: torch.Tensor | None = None
+
+    @property
+    def logits(self) -> torch.Tensor:
+        """Logits of the mixed distribution, ``log(probs)`` (finite: the probabilities are floored).
+
+        Computed on first use: sampling never needs them.
+        """
+        if self._logits is None:
+            self._logits = torch.log(self.probs)
+        return self._logits
 
     @property
     def classes(self) -> int:
@@ -201,21 +248,20 @@ class OneHotDist:
         return self.probs.shape[-1]
 
     def _straight_through(self, onehot: torch.Tensor) -> torch.Tensor:
-        return onehot + self.probs - self.probs.detach()
+        return straight_through(onehot, self.probs)
 
     def sample(self) -> torch.Tensor:
         """One-hot sample ``(..., stoch, classes)`` with a straight-through gradient."""
         flat = self.probs.detach().reshape(-1, self.classes)
         index = torch.multinomial(flat, 1).squeeze(-1).reshape(self.probs.shape[:-1])
-        onehot = F.one_hot(index, self.classes).to(self.probs.dtype)
-        return self._straight_through(onehot)
+        return self._straight_through(onehot_from_index(index, self.probs.detach()))
 
     rsample = sample
 
     def mode(self) -> torch.Tensor:
         """One-hot argmax ``(..., stoch, classes)`` with a straight-through gradient."""
-        onehot = F.one_hot(self.probs.argmax(-1), self.classes).to(self.probs.dtype)
-        return self._straight_through(onehot)
+        probs = self.probs.detach()
+        return self._straight_through(onehot_from_index(probs.argmax(-1), probs))
 
     def log_prob(self, value: torch.Tensor) -> torch.Tensor:
         """Log-probability of one-hot ``value`` ``(..., stoch, classes)``, summed over ``stoch``.

@@ -13,10 +13,11 @@ AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are
   (oneDNN runs them on AMX tiles); the recurrent scans, heads and losses stay float32, where
   autocast measured slower (many small ops, each with a cast) and where the distributions need
   float32 anyway.
-* :class:`BackgroundNormal`: the information gain needs ``members x H*B*T x stoch*classes``
-  standard normals per update (33.5 M at the tiny preset, 150 ms on one core with PyTorch's CPU
-  generator, which is single-threaded). Drawn on a worker thread while the world model's
-  sequential RSSM scans keep only one core busy, they cost almost nothing.
+* :func:`randn`: the information gain needs ``members x H*B*T x stoch*classes`` standard
+  normals per update (33.5 M at the tiny preset); PyTorch's CPU generator draws them on one
+  thread (150-230 ms), this draws them on all intra-op threads at once (2.2x faster on 2 cores).
+  Drawing them on a background thread during the world-model step instead was tried and measured
+  slower (4 %): the extra thread stalls the OpenMP threads of the convolutions.
 """
 
 from __future__ import annotations
@@ -26,20 +27,20 @@ import ctypes
 import ctypes.util
 import functools
 import logging
-import os
+import math
 import sys
 import threading
 from collections.abc import Iterator
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 
 import torch
 
 __all__ = [
     "MIN_BF16_CONV_DEPTH",
     "PRECISIONS",
-    "BackgroundNormal",
     "autocast",
     "bf16_supported",
+    "randn",
     "resolve_precision",
     "tune_cpu_allocator",
 ]
@@ -152,56 +153,50 @@ def autocast(device: torch.device, dtype: torch.dtype | None) -> Iterator[None]:
         yield
 
 
+#: Below this many numbers :func:`randn` draws on the calling thread (the hand-off costs more).
+MIN_PARALLEL_NORMALS = 2**20
+
 _executor: ThreadPoolExecutor | None = None
 _executor_lock = threading.Lock()
 
 
-def _worker() -> ThreadPoolExecutor:
+def _workers() -> ThreadPoolExecutor:
     global _executor
     with _executor_lock:
         if _executor is None:
-            _executor = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sb3_raif_rng")
+            _executor = ThreadPoolExecutor(
+                max_workers=max(torch.get_num_threads(), 1), thread_name_prefix="sb3_raif_rng"
+            )
         return _executor
 
 
-def _lower_thread_priority() -> None:
-    """Nice the calling worker thread to 19 (Linux): it then runs on cores the update leaves idle
-    instead of taking one from the OpenMP threads of a convolution, which would stall them all."""
-    if not sys.platform.startswith("linux") or getattr(_thread_state, "niced", False):
-        return
-    with contextlib.suppress(OSError, AttributeError):
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), 19)
-    _thread_state.niced = True
+def randn(
+    shape: tuple[int, ...], dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu"
+) -> torch.Tensor:
+    """Standard normal noise; on CPU drawn by ``torch.get_num_threads()`` threads at once.
 
-
-_thread_state = threading.local()
-
-
-class BackgroundNormal:
-    """Standard normal noise of a known shape, drawn on a worker thread ahead of its use.
-
-    The worker uses its own ``torch.Generator`` seeded from the default generator when the draw
-    is started, so results are reproducible under ``torch.manual_seed`` (but differ from drawing
-    the same noise with ``torch.randn`` on the default generator). PyTorch releases the GIL inside
-    the draw, so the main thread keeps working meanwhile.
-
-    :param shape: noise shape.
-    :param dtype: floating dtype.
+    PyTorch's CPU generator fills a tensor on one thread (33.5 M normals of a tiny-preset IG took
+    150-230 ms). Here each thread fills a contiguous part with its own ``torch.Generator``,
+    seeded from the default generator, so the result is reproducible under ``torch.manual_seed``
+    (for a given thread count) but differs from ``torch.randn``'s numbers. Measured on 2 cores:
+    2.2x faster. Small draws, other devices and a single thread use ``torch.randn``.
     """
+    device = torch.device(device)
+    threads = torch.get_num_threads()
+    numel = math.prod(shape)
+    if device.type != "cpu" or threads < 2 or numel < MIN_PARALLEL_NORMALS:
+        return torch.randn(shape, dtype=dtype, device=device)
+    out = torch.empty(shape, dtype=dtype)
+    parts = out.view(-1).chunk(threads)
+    seeds = torch.randint(0, 2**62, (len(parts),)).tolist()
 
-    def __init__(self, shape: tuple[int, ...], dtype: torch.dtype = torch.float32) -> None:
-        self.shape = tuple(int(d) for d in shape)
-        self.dtype = dtype
-        seed = int(torch.randint(0, 2**62, (1,)).item())
-        self._future: Future[torch.Tensor] = _worker().submit(self._draw, seed)
-
-    def _draw(self, seed: int) -> torch.Tensor:
-        _lower_thread_priority()
+    def fill(i: int) -> None:
         generator = torch.Generator()
-        generator.manual_seed(seed)
-        return torch.empty(self.shape, dtype=self.dtype).normal_(generator=generator)
+        generator.manual_seed(seeds[i])
+        parts[i].normal_(generator=generator)
 
-    def take(self, shape: tuple[int, ...]) -> torch.Tensor | None:
-        """The noise if it has ``shape``, else ``None`` (the caller then draws its own)."""
-        noise = self._future.result()
-        return noise if tuple(noise.shape) == tuple(shape) else None
+    futures = [_workers().submit(fill, i) for i in range(1, len(parts))]
+    fill(0)
+    for future in futures:
+        future.result()
+    return out

@@ -39,6 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from sb3_raif.common import performance
 from sb3_raif.common.presets import Preset
 from sb3_raif.raif.world_model import tensors_to_floats
 
@@ -177,6 +178,62 @@ def _chunk_samples(
     return centred, std, var.div_(n - 1)
 
 
+def _chunk_info_gain(x, w_mean, b_mean, w_std, b_std, noise, lo: float, hi: float, var_floor: float):
+    """``mean_d ig_d`` ``(m,)`` of one chunk (eq. 13 from the hidden activations ``x (N, m, U)``)."""
+    n = x.shape[0]
+    _, std, var = _chunk_samples(x, noise, (w_mean, b_mean, w_std, b_std), lo, hi)
+    log_prod = std[0].clone()
+    for i in range(1, n):
+        log_prod.mul_(std[i])
+    if lo**n > 1e-30:  # prod_i sigma_i >= lo^N is representable: one log instead of N
+        log_prod.log_()
+    else:
+        log_prod = torch.log(std).sum(0)
+    return var.clamp_(min=var_floor).log_().mul_(0.5).sub_(log_prod, alpha=1.0 / n).mean(-1)
+
+
+def _chunk_head_grads(
+    x, w_mean, b_mean, w_std, b_std, noise, grad_out, lo: float, hi: float, var_floor: float
+):
+    """Gradients of ``sum(grad_out * mean_d ig_d)`` w.r.t. the heads' outputs ``(mean, raw)``."""
+    n, d = x.shape[0], w_mean.shape[-1]
+    centred, std, var = _chunk_samples(x, noise, (w_mean, b_mean, w_std, b_std), lo, hi)
+    g = grad_out[:, None] / d  # d mean_d / d ig_d = 1 / D
+    # As _InfoGainPerDim.backward: d ln std(s) / d s_i = centred_i / ((N - 1) var).
+    weight = (g / var).div_(n - 1).masked_fill_(var <= var_floor, 0.0)
+    grad_mean = centred.mul_(weight)
+    grad_std = (grad_mean * noise).addcdiv_(g.expand_as(std[0]), std, value=-1.0 / n)
+    return grad_mean, _bounded_std_backward(grad_std, std, lo, hi)
+
+
+def _chunk_grad_x(x, w_mean, b_mean, w_std, b_std, noise, grad_out, lo: float, hi: float, var_floor: float):
+    """Gradient w.r.t. the hidden activations ``x`` ``(N, m, U)`` of one chunk."""
+    grad_mean, grad_raw = _chunk_head_grads(
+        x, w_mean, b_mean, w_std, b_std, noise, grad_out, lo, hi, var_floor
+    )
+    return torch.baddbmm(torch.bmm(grad_mean, w_mean.transpose(1, 2)), grad_raw, w_std.transpose(1, 2))
+
+
+_compiled_chunk_kernels: tuple | None = None
+
+
+def _chunk_kernels(compiled: bool) -> tuple:
+    """``(forward, grad_x)`` chunk functions, eager or through ``torch.compile``.
+
+    Compiled, Inductor fuses the ~20 elementwise passes of a chunk into a few loops: the IG's
+    forward and backward on 8,192 states took 205 ms instead of 334 ms (tiny preset, 2 cores).
+    """
+    global _compiled_chunk_kernels
+    if not compiled:
+        return _chunk_info_gain, _chunk_grad_x
+    if _compiled_chunk_kernels is None:
+        _compiled_chunk_kernels = (
+            torch.compile(_chunk_info_gain, dynamic=False),
+            torch.compile(_chunk_grad_x, dynamic=False),
+        )
+    return _compiled_chunk_kernels
+
+
 class _ChunkedInfoGain(torch.autograd.Function):
     """Heads and eq. 13 fused per chunk of states, so no ``(N, M, D)`` tensor but the noise is made.
 
@@ -186,64 +243,55 @@ class _ChunkedInfoGain(torch.autograd.Function):
     hidden activations instead of saving four ``(N, M, D)`` tensors (536 MB at the tiny preset).
 
     Inputs: hidden ``x (N, M, U)``, the head weights ``w_mean, b_mean, w_std, b_std``, the noise
-    ``(N, M, D)``, std bounds, variance floor, chunk size. Output ``(M,)``: ``mean_d ig_d``.
+    ``(N, M, D)``, std bounds, variance floor, chunk size, whether to use the compiled chunk
+    kernels (:func:`_chunk_kernels`; weight gradients always run eager). Output ``(M,)``:
+    ``mean_d ig_d``.
     """
 
     @staticmethod
-    def forward(ctx, x, w_mean, b_mean, w_std, b_std, noise, lo, hi, var_floor, chunk):  # type: ignore[override]
-        n, m = x.shape[:2]
+    def forward(ctx, x, w_mean, b_mean, w_std, b_std, noise, lo, hi, var_floor, chunk, compiled):  # type: ignore[override]
+        m = x.shape[1]
         heads = (w_mean, b_mean, w_std, b_std)
+        forward_kernel, _ = _chunk_kernels(compiled)
         out = x.new_empty(m)
         for start in range(0, m, chunk):
             rows = slice(start, min(start + chunk, m))
-            _, std, var = _chunk_samples(x[:, rows], noise[:, rows], heads, lo, hi)
-            log_prod = std[0].clone()
-            for i in range(1, n):
-                log_prod.mul_(std[i])
-            if lo**n > 1e-30:
-                log_prod.log_()
-            else:
-                log_prod = torch.log(std).sum(0)
-            ig = var.clamp_(min=var_floor).log_().mul_(0.5).sub_(log_prod, alpha=1.0 / n)
-            torch.mean(ig, -1, out=out[rows])
+            out[rows] = forward_kernel(x[:, rows], *heads, noise[:, rows], lo, hi, var_floor)
         ctx.save_for_backward(x, w_mean, b_mean, w_std, b_std, noise)
-        ctx.consts = (lo, hi, var_floor, chunk)
+        ctx.consts = (lo, hi, var_floor, chunk, compiled)
         return out
 
     @staticmethod
     @torch.autograd.function.once_differentiable
     def backward(ctx, grad_out):  # type: ignore[override]
         x, w_mean, b_mean, w_std, b_std, noise = ctx.saved_tensors
-        lo, hi, var_floor, chunk = ctx.consts
+        lo, hi, var_floor, chunk, compiled = ctx.consts
         heads = (w_mean, b_mean, w_std, b_std)
-        n, m = x.shape[:2]
-        d = w_mean.shape[-1]
+        m = x.shape[1]
         need_x, need_w = ctx.needs_input_grad[0], any(ctx.needs_input_grad[1:5])
         grad_x = torch.empty_like(x) if need_x else None
         grads_w = [torch.zeros_like(p) for p in heads] if need_w else None
+        _, grad_x_kernel = _chunk_kernels(compiled and not need_w)
         w_mean_t, w_std_t = w_mean.transpose(1, 2), w_std.transpose(1, 2)
         for start in range(0, m, chunk):
             rows = slice(start, min(start + chunk, m))
-            x_c, noise_c = x[:, rows], noise[:, rows]
-            centred, std, var = _chunk_samples(x_c, noise_c, heads, lo, hi)
-            g = grad_out[rows, None] / d  # d mean_d / d ig_d = 1 / D
-            # As _InfoGainPerDim.backward: d ln std(s) / d s_i = centred_i / ((N - 1) var).
-            weight = (g / var).div_(n - 1).masked_fill_(var <= var_floor, 0.0)
-            grad_mean = centred.mul_(weight)
-            grad_std = (grad_mean * noise_c).addcdiv_(g.expand_as(std[0]), std, value=-1.0 / n)
-            grad_raw = _bounded_std_backward(grad_std, std, lo, hi)
+            x_c, noise_c, g = x[:, rows], noise[:, rows], grad_out[rows]
+            if grads_w is None:
+                assert grad_x is not None
+                grad_x[:, rows] = grad_x_kernel(x_c, *heads, noise_c, g, lo, hi, var_floor)
+                continue
+            grad_mean, grad_raw = _chunk_head_grads(x_c, *heads, noise_c, g, lo, hi, var_floor)
             if grad_x is not None:
                 torch.baddbmm(torch.bmm(grad_mean, w_mean_t), grad_raw, w_std_t, out=grad_x[:, rows])
-            if grads_w is not None:
-                x_t = x_c.transpose(1, 2)
-                grads_w[0].baddbmm_(x_t, grad_mean)
-                grads_w[1].add_(grad_mean.sum(1, keepdim=True))
-                grads_w[2].baddbmm_(x_t, grad_raw)
-                grads_w[3].add_(grad_raw.sum(1, keepdim=True))
+            x_t = x_c.transpose(1, 2)
+            grads_w[0].baddbmm_(x_t, grad_mean)
+            grads_w[1].add_(grad_mean.sum(1, keepdim=True))
+            grads_w[2].baddbmm_(x_t, grad_raw)
+            grads_w[3].add_(grad_raw.sum(1, keepdim=True))
         gw: list[torch.Tensor | None] = [None] * 4
         if grads_w is not None:
             gw = [g if need else None for g, need in zip(grads_w, ctx.needs_input_grad[1:5])]
-        return (grad_x, *gw, None, None, None, None, None)
+        return (grad_x, *gw, None, None, None, None, None, None)
 
 
 #: States per chunk of :class:`_ChunkedInfoGain`: ``4 x 128 x 1024`` floats (2 MB) per member
@@ -496,6 +544,7 @@ class InfoGainEnsemble(nn.Module):
         action: torch.Tensor,
         noise: torch.Tensor | None = None,
         fused: bool = False,
+        compiled: bool = False,
     ) -> torch.Tensor:
         """Information gain per step (eq. 13), differentiable w.r.t. ``feat`` and ``action``.
 
@@ -512,24 +561,27 @@ class InfoGainEnsemble(nn.Module):
         :param feat: ``(..., F)`` features of ``s_t``.
         :param action: ``(..., A)`` actions ``a_t``.
         :param noise: the standard normal ``eps`` ``(N, M, D)`` (``M`` = the flattened leading
-            dims), e.g. drawn ahead by :class:`~sb3_raif.common.performance.BackgroundNormal`;
-            ``None`` draws it here.
+            dims); ``None`` draws it here (``torch.randn``, or with ``fused`` the multi-threaded
+            :func:`~sb3_raif.common.performance.randn`).
         :param fused: compute heads and eq. 13 chunk by chunk (:class:`_ChunkedInfoGain`, about
             1.2x faster on CPU, far less memory); the same function and gradients as the
-            reference path (``False``), up to float rounding.
+            reference path (``False``) for the same noise, up to float rounding.
+        :param compiled: with ``fused``, run the chunk kernels through ``torch.compile`` (the
+            first call compiles for a few seconds; 1.6x faster IG on CPU).
         :return: ``(...)`` information gain.
         """
         x, lead = self._hidden(feat, action)
         shape = (self.members, x.shape[1], self.target_dim)
-        if noise is None:
-            noise = torch.randn(shape, dtype=x.dtype, device=x.device)  # one sample per member and dim
+        if noise is None:  # one sample per member and dim
+            draw = performance.randn if fused else torch.randn
+            noise = draw(shape, dtype=x.dtype, device=x.device)
         elif tuple(noise.shape) != shape:
             raise ValueError(f"noise must have shape {shape}, got {tuple(noise.shape)}")
         noise = noise.to(x.dtype)
         if fused:
             ig = _ChunkedInfoGain.apply(
                 x, self.w_mean, self.b_mean, self.w_std, self.b_std, noise,
-                self.min_std, self.max_std, self.var_floor, IG_CHUNK,
+                self.min_std, self.max_std, self.var_floor, IG_CHUNK, compiled,
             )  # fmt: skip
         else:
             mean = torch.baddbmm(self.b_mean, x, self.w_mean)

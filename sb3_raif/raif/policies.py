@@ -23,9 +23,10 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
-from sb3_raif.common.performance import BackgroundNormal, resolve_precision
+from sb3_raif.common.performance import resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.behavior import Behavior
+from sb3_raif.raif.preference import cosine_to_target
 from sb3_raif.raif.world_model import (
     WorldModel,
     detach_states,
@@ -33,10 +34,6 @@ from sb3_raif.raif.world_model import (
     observation_shapes_from_space,
     tensors_to_floats,
 )
-
-#: Below this many IG normals (about 5 ms to draw in place) the worker thread's hand-off costs
-#: more than it saves; the debug preset draws 12 K.
-_MIN_PREFETCH_NOISE = 2**20
 
 
 class RAIFState(NamedTuple):
@@ -68,10 +65,11 @@ class RAIFPolicy(BasePolicy):
         ``"bfloat16"``; recurrent scans, heads, losses and acting stay float32
         (:mod:`sb3_raif.common.performance`)
     :param fused_kernels: the information gain in imagination runs chunked and fused, with its noise
-        drawn on a worker thread while the world model trains (CPU); ``False`` runs the reference
-        path. Same function either way (tested)
-    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches
-        (first update compiles for seconds; about 10 % faster conv work on CPU)
+        drawn on all CPU threads; ``False`` runs the reference path. Same function either way
+        (tested)
+    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and,
+        with ``fused_kernels``, the information-gain chunk kernels (the first updates compile for
+        tens of seconds; needs a C++ compiler on CPU)
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -113,7 +111,6 @@ class RAIFPolicy(BasePolicy):
         self.precision = precision
         self.fused_kernels = bool(fused_kernels)
         self.compile_networks = bool(compile_networks)
-        self._ig_noise: BackgroundNormal | None = None
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
 
@@ -185,7 +182,6 @@ class RAIFPolicy(BasePolicy):
             its posterior under ``pref_*`` keys) and the metrics
         """
         p = self.preset
-        self._prefetch_ig_noise(samples)
         depth = self.preset.cnn_depth if self.world_model.image_keys else None
         self.world_model.conv_dtype = resolve_precision(self.precision, self.device, depth)
         self.world_model.use_compiled(self.compile_networks)
@@ -216,25 +212,6 @@ class RAIFPolicy(BasePolicy):
             metrics.update(ig_metrics)
         return starts, metrics
 
-    def _prefetch_ig_noise(self, samples: SequenceSamples) -> None:
-        """Start drawing the IG noise of this batch's imagination on a worker thread (CPU only).
-
-        The world model's RSSM scans that follow are sequential small-matrix work which leaves the
-        second core idle: the 33.5 M normals of a tiny-preset update are drawn there meanwhile.
-        """
-        self._ig_noise = None
-        if self.info_gain is None or not self.fused_kernels or self.device.type != "cpu":
-            return
-        states = self.preset.imagination_horizon * samples.action.shape[0] * samples.action.shape[1]
-        shape = self.info_gain.noise_shape(states)
-        if np.prod(shape) >= _MIN_PREFETCH_NOISE:
-            self._ig_noise = BackgroundNormal(shape)
-
-    def _take_ig_noise(self, states: int) -> th.Tensor | None:
-        assert self.info_gain is not None
-        pending, self._ig_noise = self._ig_noise, None
-        return None if pending is None else pending.take(self.info_gain.noise_shape(states))
-
     def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
         """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - IG`` with the preset's scales."""
         p = self.preset
@@ -249,13 +226,14 @@ class RAIFPolicy(BasePolicy):
                     # The preference rollout: CRSPP's prior rolled H steps action-free from its posterior.
                     pref = self.crspp.imagine(pref_start, traj["action"].shape[0])
                     target = self.crspp.get_feat(pref)[1:]
-                similarity = th.nn.functional.cosine_similarity(traj["feat"][1:], target, dim=-1)
+                similarity = cosine_to_target(traj["feat"][1:], target)
                 g = g + p.g_similarity * similarity
                 extra["behavior/preference_similarity"] = similarity.detach().mean()
             if self.info_gain is not None:
                 feat, action = traj["feat"][:-1], traj["action"]
-                noise = self._take_ig_noise(action.shape[0] * action.shape[1])
-                info_gain = self.info_gain.info_gain(feat, action, noise=noise, fused=self.fused_kernels)
+                info_gain = self.info_gain.info_gain(
+                    feat, action, fused=self.fused_kernels, compiled=self.compile_networks
+                )
                 g = g - p.g_info_gain * info_gain
                 extra["behavior/info_gain"] = info_gain.detach().mean()
             return g

@@ -72,8 +72,9 @@ class RAIF(OffPolicyAlgorithm):
     :param fused_kernels: chunked, fused information gain with its noise drawn on a worker thread
         (``False``: the reference path; the same function)
     :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches
-    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse (about 1.6x
-        faster updates; process-wide, the process keeps its peak memory; see
+    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse: 1.6x faster
+        updates with ``fused_kernels=False`` (whose information gain allocates 134 MB tensors), no
+        gain with the fused kernels; process-wide, the process keeps its peak memory (see
         :func:`sb3_raif.common.performance.tune_cpu_allocator`)
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
@@ -120,7 +121,7 @@ class RAIF(OffPolicyAlgorithm):
         precision: str = "auto",
         fused_kernels: bool = True,
         compile_networks: bool = False,
-        tune_cpu_allocator: bool = True,
+        tune_cpu_allocator: bool = False,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -229,7 +230,7 @@ class RAIF(OffPolicyAlgorithm):
             fused_kernels=getattr(self, "fused_kernels", True),
             compile_networks=getattr(self, "compile_networks", False),
         )
-        if getattr(self, "tune_cpu_allocator", True) and self.device.type == "cpu":
+        if getattr(self, "tune_cpu_allocator", False) and self.device.type == "cpu":
             tune_cpu_allocator()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(

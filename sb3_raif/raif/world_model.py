@@ -30,7 +30,14 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_raif.common.buffers import SequenceSamples
-from sb3_raif.common.distributions import OneHotDist, TwoHotDist, kl_categorical, make_bins, symlog
+from sb3_raif.common.distributions import (
+    OneHotDist,
+    TwoHotDist,
+    kl_categorical,
+    make_bins,
+    straight_through,
+    symlog,
+)
 from sb3_raif.common.networks import MLP, LayerNormGRUCell, MultiDecoder, MultiEncoder
 from sb3_raif.common.performance import autocast
 from sb3_raif.common.presets import Preset, get_preset
@@ -146,12 +153,14 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
     :return: ``(..., S, C)`` one-hot tensor with straight-through gradients.
     """
     probs = dist.probs
+    classes = probs.shape[-1]
     with torch.no_grad():
-        cdf = probs.cumsum(-1)
-        u = torch.rand((*cdf.shape[:-1], 1), dtype=cdf.dtype, device=cdf.device) * cdf[..., -1:]
-        index = (cdf < u).sum(-1).clamp_(max=probs.shape[-1] - 1)
-        onehot = F.one_hot(index, probs.shape[-1]).to(probs.dtype)
-    return onehot + probs - probs.detach()
+        cdf = probs.detach().reshape(-1, classes).cumsum(-1)
+        u = torch.rand((cdf.shape[0], 1), dtype=cdf.dtype, device=cdf.device).mul_(cdf[:, -1:])
+        # index = #{c : cdf_c < u}, the inverse CDF, by binary search (no (N, S, C) comparison)
+        index = torch.searchsorted(cdf, u).clamp_(max=classes - 1)
+        onehot = torch.zeros_like(cdf).scatter_(-1, index, 1.0).reshape(probs.shape)
+    return straight_through(onehot, probs)
 
 
 # ----------------------------------------------------------------------------------------------
