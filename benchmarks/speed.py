@@ -15,7 +15,7 @@ Configurations (RAIF arguments):
 * baseline: ``precision="float32", fused_kernels=False, compile_networks=False,
   tune_cpu_allocator=False``: plain float32 eager PyTorch with the default allocator;
 * fast: ``precision="auto"`` (bf16 conv encoder/decoder where the CPU or GPU has native bf16),
-  ``fused_kernels=True`` (the RAIF defaults);
+  ``fused_kernels=True``, ``tune_cpu_allocator=True`` (the RAIF defaults);
 * fast+compile: fast plus ``compile_networks=True`` (``torch.compile`` of the conv stacks and the
   IG kernels): the fastest configuration, measured by default when a C++ compiler is found.
 
@@ -46,7 +46,7 @@ import sys
 import time
 from typing import Any
 
-_FAST = dict(precision="auto", fused_kernels=True, tune_cpu_allocator=False)
+_FAST = dict(precision="auto", fused_kernels=True, tune_cpu_allocator=True)
 CONFIGS: dict[str, dict[str, Any]] = {
     "baseline": dict(
         precision="float32", fused_kernels=False, tune_cpu_allocator=False, compile_networks=False
@@ -55,7 +55,7 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "fast+compile": dict(_FAST, compile_networks=True),
 }
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
-REPEATS = {"debug": 20, "tiny": 5, "small": 3, "medium": 3, "large": 2}
+REPEATS = {"debug": 20, "tiny": 8, "small": 4, "medium": 4, "large": 2}
 LEARN_UPDATES = {"debug": 40, "tiny": 6, "small": 4, "medium": 4, "large": 2}
 
 
@@ -197,8 +197,9 @@ def main(argv: list[str] | None = None) -> None:
     mode.add_argument("--baseline", action="store_true", help="measure the float32 eager baseline only")
     mode.add_argument("--fast", action="store_true", help="measure the fast configuration only")
     parser.add_argument(
-        "--compile", action="store_true", help="fast configuration with torch.compile of the convs"
+        "--no-compile", action="store_true", help="the fast configuration without torch.compile"
     )
+    parser.add_argument("--all", action="store_true", help="measure baseline, fast and fast+compile")
     parser.add_argument("--dreamer", action="store_true", help="all R-AIF parts off (DreamerV3-style core)")
     parser.add_argument(
         "--rounds",

@@ -1,4 +1,4 @@
-"""Speed settings of the update: bf16 autocast, the CPU allocator, background random numbers.
+"""Speed settings of the update: bf16 autocast, the CPU allocator, multi-threaded random numbers.
 
 What each one buys was measured with ``benchmarks/speed.py`` (tiny preset, 16 x 64 batch, 2-core
 AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are used:
@@ -7,8 +7,9 @@ AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are
   ``mmap`` and unmaps it on ``free``, so each large activation of the update (a 1,024-frame
   batch of conv feature maps is 67 MB) is page-faulted and zeroed anew on every update; a 67 MB
   ``clone`` took 4x as long as a copy into an existing tensor. Keeping freed memory in the heap
-  made the whole update about 1.6x faster on CPU. It is process-wide and cannot be undone (the
-  process keeps its peak heap), so it is applied once, on CPU only, and can be switched off.
+  made the whole update 1.6x faster with the reference IG path and about 10 % faster with the
+  fused kernels. It is process-wide and cannot be undone (the process keeps its peak heap), so it
+  is applied once, on CPU only, and can be switched off.
 * :func:`resolve_precision`: bfloat16 autocast for the convolutional encoder and decoder only
   (oneDNN runs them on AMX tiles); the recurrent scans, heads and losses stay float32, where
   autocast measured slower (many small ops, each with a cast) and where the distributions need

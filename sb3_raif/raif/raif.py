@@ -69,13 +69,13 @@ class RAIF(OffPolicyAlgorithm):
         expert steps, self-revised per episode, and its successful episodes also go to M+
     :param precision: ``"auto"`` (bfloat16 autocast of the conv encoder and decoder where the device
         runs bf16 natively, else float32), ``"float32"`` or ``"bfloat16"`` (docs/speed.md)
-    :param fused_kernels: chunked, fused information gain with its noise drawn on a worker thread
-        (``False``: the reference path; the same function)
-    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches
-    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse: 1.6x faster
-        updates with ``fused_kernels=False`` (whose information gain allocates 134 MB tensors), no
-        gain with the fused kernels; process-wide, the process keeps its peak memory (see
-        :func:`sb3_raif.common.performance.tune_cpu_allocator`)
+    :param fused_kernels: chunked, fused information gain with its noise drawn on all CPU threads, and
+        fused Adam (``False``: the reference path; the same function)
+    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and the
+        IG chunk kernels (the fastest configuration; the first updates compile for 10-30 s)
+    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse (updates about
+        10 % faster with the fused kernels, 1.6x with ``fused_kernels=False``); process-wide, the
+        process keeps its peak memory (see :func:`sb3_raif.common.performance.tune_cpu_allocator`)
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
@@ -121,7 +121,7 @@ class RAIF(OffPolicyAlgorithm):
         precision: str = "auto",
         fused_kernels: bool = True,
         compile_networks: bool = False,
-        tune_cpu_allocator: bool = False,
+        tune_cpu_allocator: bool = True,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -230,7 +230,7 @@ class RAIF(OffPolicyAlgorithm):
             fused_kernels=getattr(self, "fused_kernels", True),
             compile_networks=getattr(self, "compile_networks", False),
         )
-        if getattr(self, "tune_cpu_allocator", False) and self.device.type == "cpu":
+        if getattr(self, "tune_cpu_allocator", True) and self.device.type == "cpu":
             tune_cpu_allocator()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(

@@ -1,0 +1,48 @@
+"""benchmarks/speed.py runs end to end and prints its summary line (numbers are not checked)."""
+
+from __future__ import annotations
+
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("speed_benchmark", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_median_row_takes_the_median_of_every_number():
+    speed = _load()
+    rows = [dict(config="fast", update_ms=v, act_ms=2 * v, batch=4) for v in (3.0, 1.0, 2.0)]
+    row = speed._median_row(rows)
+    assert row["update_ms"] == 2.0 and row["act_ms"] == 4.0 and row["batch"] == 4
+    assert row["runs"] == rows
+
+
+def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_path):
+    speed = _load()
+    out_json = tmp_path / "speed.json"
+    speed.main(["--presets", "debug", "--rounds", "1", "--no-compile", "--json", str(out_json)])
+    out = capsys.readouterr().out
+    assert re.search(r"debug\s+baseline\s+4 x 8", out)
+    assert re.search(r"debug\s+fast\s+4 x 8", out)
+    last = out.strip().splitlines()[-1]
+    pattern = (
+        r"speed preset=debug baseline_ms=[\d.]+ fast_ms=[\d.]+ speedup=[\d.]+ act_ms=[\d.]+ fast_config=fast"
+    )
+    assert re.fullmatch(pattern, last)
+    assert out_json.exists()
+
+
+def test_speed_script_rejects_an_unknown_configuration():
+    speed = _load()
+    with pytest.raises(SystemExit):
+        speed.main(["--_child", "turbo", "--presets", "debug"])
