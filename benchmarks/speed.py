@@ -13,9 +13,9 @@ Usage::
 Configurations (RAIF arguments):
 
 * baseline: ``precision="float32", fused_kernels=False, compile_networks=False,
-  tune_cpu_allocator=False``: plain float32 eager PyTorch with the default allocator;
+  tune_cpu=False``: plain float32 eager PyTorch with the default allocator;
 * fast: ``precision="auto"`` (bf16 conv encoder/decoder where the CPU or GPU has native bf16),
-  ``fused_kernels=True``, ``tune_cpu_allocator=True`` (the RAIF defaults);
+  ``fused_kernels=True``, ``tune_cpu=True`` (the RAIF defaults);
 * fast+compile: fast plus ``compile_networks=True`` (``torch.compile`` of the conv stacks and the
   IG kernels): the fastest configuration, measured by default when a C++ compiler is found.
 
@@ -46,11 +46,9 @@ import sys
 import time
 from typing import Any
 
-_FAST = dict(precision="auto", fused_kernels=True, tune_cpu_allocator=True)
+_FAST = dict(precision="auto", fused_kernels=True, tune_cpu=True)
 CONFIGS: dict[str, dict[str, Any]] = {
-    "baseline": dict(
-        precision="float32", fused_kernels=False, tune_cpu_allocator=False, compile_networks=False
-    ),
+    "baseline": dict(precision="float32", fused_kernels=False, tune_cpu=False, compile_networks=False),
     "fast": dict(_FAST, compile_networks=False),
     "fast+compile": dict(_FAST, compile_networks=True),
 }

@@ -167,9 +167,14 @@ def test_precision_names_are_checked():
     assert performance.resolve_precision("auto", cpu, conv_depth=None) is None  # no images
 
 
-def test_tune_cpu_allocator_is_idempotent():
+def test_tune_cpu_is_idempotent_and_flushes_denormals():
     first = performance.tune_cpu_allocator()
     assert performance.tune_cpu_allocator() is first
+    try:
+        assert performance.tune_cpu() is first
+        assert float(th.tensor([1e-39]) * 1.0) == 0.0  # a float32 denormal flushes to zero
+    finally:
+        th.set_flush_denormal(False)
 
 
 def test_speed_settings_survive_save_and_load(tmp_path):

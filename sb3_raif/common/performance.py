@@ -1,4 +1,4 @@
-"""Speed settings of the update: bf16 autocast, the CPU allocator, multi-threaded random numbers.
+"""Speed settings of the update: bf16 autocast, CPU settings, multi-threaded random numbers.
 
 What each one buys was measured with ``benchmarks/speed.py`` (tiny preset, 16 x 64 batch, 2-core
 AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are used:
@@ -9,7 +9,7 @@ AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are
   ``clone`` took 4x as long as a copy into an existing tensor. Keeping freed memory in the heap
   made the whole update 1.6x faster with the reference IG path and about 10 % faster with the
   fused kernels. It is process-wide and cannot be undone (the process keeps its peak heap), so it
-  is applied once, on CPU only, and can be switched off.
+  is applied once, on CPU only, and can be switched off; :func:`tune_cpu` adds flushing denormals.
 * :func:`resolve_precision`: bfloat16 autocast for the convolutional encoder and decoder only
   (oneDNN runs them on AMX tiles); the recurrent scans, heads and losses stay float32, where
   autocast measured slower (many small ops, each with a cast) and where the distributions need
@@ -43,6 +43,7 @@ __all__ = [
     "bf16_supported",
     "randn",
     "resolve_precision",
+    "tune_cpu",
     "tune_cpu_allocator",
 ]
 
@@ -89,6 +90,21 @@ def tune_cpu_allocator() -> bool:
         if ok:
             logger.info("glibc malloc tuned for the update (no mmap for large blocks, no trimming)")
         return _allocator_tuned
+
+
+def tune_cpu() -> bool:
+    """The process-wide CPU settings of ``RAIF(tune_cpu=True)``: :func:`tune_cpu_allocator` and
+    ``torch.set_flush_denormal(True)``.
+
+    Flushing denormals (magnitudes below 1.2e-38) to zero spares the CPU their slow microcoded
+    arithmetic, which small gradients of the imagination backward hit: the full tiny update took
+    1,688 instead of 1,789 ms (median of 8 alternating updates). GPUs flush them by default; the
+    effect on training is far below float32 rounding elsewhere.
+
+    :return: whether the allocator is tuned (the denormal setting applies on every x86 CPU).
+    """
+    torch.set_flush_denormal(True)
+    return tune_cpu_allocator()
 
 
 def bf16_supported(device: torch.device) -> bool:

@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env import VecTransposeImage
 from sb3_raif.common.buffers import SequenceReplayBuffer
 from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback, label_episode
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
-from sb3_raif.common.performance import resolve_precision, tune_cpu_allocator
+from sb3_raif.common.performance import resolve_precision, tune_cpu
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
 
@@ -73,9 +73,9 @@ class RAIF(OffPolicyAlgorithm):
         fused Adam (``False``: the reference path; the same function)
     :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and the
         IG chunk kernels (the fastest configuration; the first updates compile for 10-30 s)
-    :param tune_cpu_allocator: on CPU, make glibc ``malloc`` keep freed memory for reuse (updates about
-        10 % faster with the fused kernels, 1.6x with ``fused_kernels=False``); process-wide, the
-        process keeps its peak memory (see :func:`sb3_raif.common.performance.tune_cpu_allocator`)
+    :param tune_cpu: on CPU, process-wide settings that made the update about 15 % faster: glibc
+        ``malloc`` keeps freed memory for reuse (the process keeps its peak memory) and denormal
+        floats flush to zero (see :func:`sb3_raif.common.performance.tune_cpu`)
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
@@ -121,7 +121,7 @@ class RAIF(OffPolicyAlgorithm):
         precision: str = "auto",
         fused_kernels: bool = True,
         compile_networks: bool = False,
-        tune_cpu_allocator: bool = True,
+        tune_cpu: bool = True,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -180,7 +180,7 @@ class RAIF(OffPolicyAlgorithm):
         self.precision = precision
         self.fused_kernels = fused_kernels
         self.compile_networks = compile_networks
-        self.tune_cpu_allocator = tune_cpu_allocator
+        self.tune_cpu = tune_cpu
         self._requested_batch_size = batch_size
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
@@ -230,8 +230,8 @@ class RAIF(OffPolicyAlgorithm):
             fused_kernels=getattr(self, "fused_kernels", True),
             compile_networks=getattr(self, "compile_networks", False),
         )
-        if getattr(self, "tune_cpu_allocator", True) and self.device.type == "cpu":
-            tune_cpu_allocator()
+        if getattr(self, "tune_cpu", True) and self.device.type == "cpu":
+            tune_cpu()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(
                 "use_positive_buffer=True needs a DualSequenceReplayBuffer (or subclass) as "

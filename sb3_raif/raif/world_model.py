@@ -414,10 +414,9 @@ class RSSM(LatentStateModel):
         :param sample: sample the latents (True) or take their modes (False, deterministic acting).
         :return: ``(post, prior)`` state dicts; ``post["deter"] is prior["deter"]``.
         """
-        state, action = self._reset(state, action, is_first)
-        prior = self.img_step(state, action, sample)
-        logits = self._posterior_logits(prior["deter"], self.obs_out_embed(embed))
-        post = {"deter": prior["deter"], "stoch": self._sample(logits, sample), "logits": logits}
+        post = self.posterior_step(state, action, embed, is_first, sample)
+        logits = self.prior_logits(post["deter"])
+        prior = {"deter": post["deter"], "stoch": self._sample(logits, sample), "logits": logits}
         return post, prior
 
     def posterior_step(
@@ -431,7 +430,7 @@ class RSSM(LatentStateModel):
         """The posterior of :meth:`obs_step` without its prior head: the acting path.
 
         Acting needs ``q(s_t | h_t, o_t)`` only; skipping the prior's logits and sample saves a
-        third of the per-step RSSM work (same arguments and reset semantics as :meth:`obs_step`).
+        third of the per-step RSSM work. Arguments and reset semantics as :meth:`obs_step`.
 
         :return: posterior state ``{"deter", "stoch", "logits"}``.
         """
