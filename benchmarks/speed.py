@@ -30,7 +30,7 @@ second of ``learn()`` on pixel mountain car at the default train ratio, peak RSS
 GFLOP/s (matmul and convolution FLOPs of one update from ``torch.utils.flop_counter``, divided by
 the median update time). The output ends with one line per preset::
 
-    speed preset=tiny baseline_ms=... fast_ms=... speedup=... act_ms=...
+    speed preset=tiny baseline_ms=... fast_ms=... speedup=... act_ms=... fast_config=...
 """
 
 from __future__ import annotations
