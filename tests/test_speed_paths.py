@@ -167,14 +167,25 @@ def test_precision_names_are_checked():
     assert performance.resolve_precision("auto", cpu, conv_depth=None) is None  # no images
 
 
-def test_tune_cpu_is_idempotent_and_flushes_denormals():
+def test_tune_cpu_is_idempotent():
     first = performance.tune_cpu_allocator()
     assert performance.tune_cpu_allocator() is first
-    try:
-        assert performance.tune_cpu() is first
-        assert float(th.tensor([1e-39]) * 1.0) == 0.0  # a float32 denormal flushes to zero
-    finally:
-        th.set_flush_denormal(False)
+    assert performance.tune_cpu() is first
+
+
+def test_denormals_flush_inside_the_update_only():
+    denormal = th.tensor([1e-39])
+    with performance.flush_denormals():
+        assert float(denormal * 1.0) == 0.0  # a float32 denormal flushes to zero
+    assert float(denormal * 1.0) > 0.0  # and the process default is back after the block
+    with performance.flush_denormals(enabled=False):
+        assert float(denormal * 1.0) > 0.0
+    model = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=64, buffer_size=500)
+    assert model.policy.flush_denormals  # tune_cpu=True on CPU
+    model.learn(80)  # updates ran
+    assert float(denormal * 1.0) > 0.0
+    off = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=16, tune_cpu=False)
+    assert not off.policy.flush_denormals
 
 
 def test_speed_settings_survive_save_and_load(tmp_path):

@@ -9,7 +9,8 @@ AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are
   ``clone`` took 4x as long as a copy into an existing tensor. Keeping freed memory in the heap
   made the whole update 1.6x faster with the reference IG path and about 10 % faster with the
   fused kernels. It is process-wide and cannot be undone (the process keeps its peak heap), so it
-  is applied once, on CPU only, and can be switched off; :func:`tune_cpu` adds flushing denormals.
+  is applied once, on CPU only, and can be switched off; :func:`flush_denormals` scopes the other
+  CPU setting, flushing denormals, to the update.
 * :func:`resolve_precision`: bfloat16 autocast for the convolutional encoder and decoder only
   (oneDNN runs them on AMX tiles); the recurrent scans, heads and losses stay float32, where
   autocast measured slower (many small ops, each with a cast) and where the distributions need
@@ -41,6 +42,7 @@ __all__ = [
     "PRECISIONS",
     "autocast",
     "bf16_supported",
+    "flush_denormals",
     "randn",
     "resolve_precision",
     "tune_cpu",
@@ -93,18 +95,37 @@ def tune_cpu_allocator() -> bool:
 
 
 def tune_cpu() -> bool:
-    """The process-wide CPU settings of ``RAIF(tune_cpu=True)``: :func:`tune_cpu_allocator` and
-    ``torch.set_flush_denormal(True)``.
+    """The process-wide CPU setting of ``RAIF(tune_cpu=True)``: :func:`tune_cpu_allocator`.
 
-    Flushing denormals (magnitudes below 1.2e-38) to zero spares the CPU their slow microcoded
-    arithmetic, which small gradients of the imagination backward hit: the full tiny update took
-    1,688 instead of 1,789 ms (median of 8 alternating updates). GPUs flush them by default; the
-    effect on training is far below float32 rounding elsewhere.
+    The other half of ``tune_cpu``, flushing denormals, is not process-wide: the policy's update
+    steps run inside :func:`flush_denormals` only.
 
-    :return: whether the allocator is tuned (the denormal setting applies on every x86 CPU).
+    :return: whether the allocator is tuned.
     """
-    torch.set_flush_denormal(True)
     return tune_cpu_allocator()
+
+
+@contextlib.contextmanager
+def flush_denormals(enabled: bool = True) -> Iterator[None]:
+    """Flush denormal floats to zero (``torch.set_flush_denormal``) inside the block only.
+
+    Denormals (magnitudes below 1.2e-38) take the CPU's slow microcoded path, which small
+    gradients of the imagination backward hit: the full tiny update took 1,688 instead of
+    1,789 ms (median of 8 alternating updates). GPUs flush them by default; the effect on training
+    is far below float32 rounding elsewhere. The setting is CPU state shared with numpy and every
+    other library on the thread (hypothesis, for one, refuses to run under it), so it is switched
+    off again on exit; PyTorch offers no way to read it, so "off" (the default) is what is restored.
+
+    :param enabled: ``False`` makes the block a no-op.
+    """
+    if not enabled:
+        yield
+        return
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
 
 
 def bf16_supported(device: torch.device) -> bool:

@@ -211,6 +211,11 @@ def _chunk_grad_x(x, w_mean, b_mean, w_std, b_std, noise, grad_out, lo: float, h
     grad_mean, grad_raw = _chunk_head_grads(
         x, w_mean, b_mean, w_std, b_std, noise, grad_out, lo, hi, var_floor
     )
+    return _heads_backward(grad_mean, grad_raw, w_mean, w_std)
+
+
+def _heads_backward(grad_mean, grad_raw, w_mean, w_std):
+    """Gradient w.r.t. the heads' input ``x`` ``(N, m, U)`` from the gradients of their outputs."""
     return torch.baddbmm(torch.bmm(grad_mean, w_mean.transpose(1, 2)), grad_raw, w_std.transpose(1, 2))
 
 
@@ -272,7 +277,6 @@ class _ChunkedInfoGain(torch.autograd.Function):
         grad_x = torch.empty_like(x) if need_x else None
         grads_w = [torch.zeros_like(p) for p in heads] if need_w else None
         _, grad_x_kernel = _chunk_kernels(compiled and not need_w)
-        w_mean_t, w_std_t = w_mean.transpose(1, 2), w_std.transpose(1, 2)
         for start in range(0, m, chunk):
             rows = slice(start, min(start + chunk, m))
             x_c, noise_c, g = x[:, rows], noise[:, rows], grad_out[rows]
@@ -282,7 +286,7 @@ class _ChunkedInfoGain(torch.autograd.Function):
                 continue
             grad_mean, grad_raw = _chunk_head_grads(x_c, *heads, noise_c, g, lo, hi, var_floor)
             if grad_x is not None:
-                torch.baddbmm(torch.bmm(grad_mean, w_mean_t), grad_raw, w_std_t, out=grad_x[:, rows])
+                grad_x[:, rows] = _heads_backward(grad_mean, grad_raw, w_mean, w_std)
             x_t = x_c.transpose(1, 2)
             grads_w[0].baddbmm_(x_t, grad_mean)
             grads_w[1].add_(grad_mean.sum(1, keepdim=True))

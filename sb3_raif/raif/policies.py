@@ -23,7 +23,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
-from sb3_raif.common.performance import resolve_precision
+from sb3_raif.common.performance import flush_denormals, resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.behavior import Behavior
 from sb3_raif.raif.preference import cosine_to_target
@@ -112,6 +112,8 @@ class RAIFPolicy(BasePolicy):
         self.precision = precision
         self.fused_kernels = bool(fused_kernels)
         self.compile_networks = bool(compile_networks)
+        #: run the update steps with denormals flushed to zero (set by ``RAIF(tune_cpu=True)`` on CPU)
+        self.flush_denormals = False
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
 
@@ -190,6 +192,10 @@ class RAIFPolicy(BasePolicy):
         :return: the detached start states for imagination (the world-model posterior; with CRSPP also
             its posterior under ``pref_*`` keys) and the metrics
         """
+        with flush_denormals(self.flush_denormals):
+            return self._train_world_model(samples)
+
+    def _train_world_model(self, samples: SequenceSamples) -> tuple[dict[str, th.Tensor], dict[str, float]]:
         p = self.preset
         depth = self.preset.cnn_depth if self.world_model.image_keys else None
         self.world_model.conv_dtype = resolve_precision(self.precision, self.device, depth)
@@ -275,6 +281,12 @@ class RAIFPolicy(BasePolicy):
         :param train_actor: step the actor too
         :return: metrics and the imagined trajectory
         """
+        with flush_denormals(self.flush_denormals):
+            return self._train_behavior(start_states, samples, train_actor)
+
+    def _train_behavior(
+        self, start_states: dict[str, th.Tensor], samples: SequenceSamples, train_actor: bool
+    ) -> tuple[dict[str, float], dict[str, th.Tensor]]:
         p = self.preset
         flat = flatten_states(start_states)
         pref_start = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")} or None

@@ -73,9 +73,9 @@ class RAIF(OffPolicyAlgorithm):
         fused Adam (``False``: the reference path; the same function)
     :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and the
         IG chunk kernels (the fastest configuration; the first updates compile for 10-30 s)
-    :param tune_cpu: on CPU, process-wide settings that made the update about 15 % faster: glibc
-        ``malloc`` keeps freed memory for reuse (the process keeps its peak memory) and denormal
-        floats flush to zero (see :func:`sb3_raif.common.performance.tune_cpu`)
+    :param tune_cpu: on CPU, settings that made the update about 15 % faster: glibc ``malloc`` keeps
+        freed memory for reuse (process-wide: the process keeps its peak memory) and denormal floats
+        flush to zero during the update steps (see :mod:`sb3_raif.common.performance`)
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
@@ -230,7 +230,8 @@ class RAIF(OffPolicyAlgorithm):
             fused_kernels=getattr(self, "fused_kernels", True),
             compile_networks=getattr(self, "compile_networks", False),
         )
-        if getattr(self, "tune_cpu", True) and self.device.type == "cpu":
+        tune = getattr(self, "tune_cpu", True) and self.device.type == "cpu"
+        if tune:
             tune_cpu()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(
@@ -238,6 +239,7 @@ class RAIF(OffPolicyAlgorithm):
                 f"replay_buffer_class, got {self.replay_buffer_class.__name__}"
             )
         super()._setup_model()
+        self.policy.flush_denormals = tune
         self._n_updates_done = getattr(self, "_n_updates_done", 0)
 
     def load_expert_data(self, dataset: str) -> dict[str, int]:

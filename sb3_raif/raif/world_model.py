@@ -35,6 +35,7 @@ from sb3_raif.common.distributions import (
     TwoHotDist,
     kl_categorical,
     make_bins,
+    onehot_from_index,
     straight_through,
     symlog,
 )
@@ -159,7 +160,7 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
         u = torch.rand((cdf.shape[0], 1), dtype=cdf.dtype, device=cdf.device).mul_(cdf[:, -1:])
         # index = #{c : cdf_c < u}, the inverse CDF, by binary search (no (N, S, C) comparison)
         index = torch.searchsorted(cdf, u).clamp_(max=classes - 1)
-        onehot = torch.zeros_like(cdf).scatter_(-1, index, 1.0).reshape(probs.shape)
+        onehot = onehot_from_index(index.squeeze(-1), cdf).reshape(probs.shape)
     return straight_through(onehot, probs)
 
 
