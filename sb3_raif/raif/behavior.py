@@ -187,6 +187,22 @@ def imagine(world_model: WorldModel, actor: Actor, start: Mapping[str, torch.Ten
     }
 
 
+_compiled_imagine: Callable[..., Traj] | None = None
+
+
+def compiled_imagine() -> Callable[..., Traj]:
+    """:func:`imagine` through ``torch.compile`` (made on first use; ``compile_networks``).
+
+    Static shapes: a new ``N`` or horizon compiles a new graph. Measured at the tiny preset
+    (1,024 starts x 8 steps, forward + backward, 2-core CPU): 186 -> 163 ms, about 50 s to compile
+    (cached by Inductor on disk). Sampled actions and latents then use Inductor's random numbers.
+    """
+    global _compiled_imagine
+    if _compiled_imagine is None:
+        _compiled_imagine = torch.compile(imagine, dynamic=False)
+    return _compiled_imagine
+
+
 class Behavior(nn.Module):
     """Actor, critic and return normaliser of the R-AIF agent, with their losses (eq. 7-10).
 
@@ -247,6 +263,7 @@ class Behavior(nn.Module):
         start_cont: torch.Tensor | None = None,
         horizon: int | None = None,
         frozen_modules: Iterable[nn.Module] = (),
+        compiled: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, dict[str, float], Traj]:
         """Actor and critic losses from an imagined rollout of every start state.
 
@@ -273,6 +290,7 @@ class Behavior(nn.Module):
         :param horizon: imagination horizon (default ``preset.imagination_horizon``).
         :param frozen_modules: further modules used by the hooks that the actor loss must not
             train (e.g. the CRSPP model and the IG ensemble).
+        :param compiled: roll out through :func:`compiled_imagine` (``compile_networks``).
         :return: ``(actor_loss, critic_loss, metrics, traj)``.
         """
         p = self.preset
@@ -290,7 +308,7 @@ class Behavior(nn.Module):
         extra_metrics: dict[str, Any] = {}
 
         with frozen(world_model, self.critic, *frozen_modules):
-            traj = imagine(world_model, self.actor, start, horizon)
+            traj = (compiled_imagine() if compiled else imagine)(world_model, self.actor, start, horizon)
             feat = traj["feat"]
             next_feat = feat[1:]
             traj["reward"] = world_model.reward_dist(next_feat).mean()

@@ -68,9 +68,12 @@ class RAIFPolicy(BasePolicy):
         drawn on all CPU threads, and Adam runs its fused kernel (unless ``optimizer_kwargs`` set
         ``fused`` or ``foreach``); ``False`` runs the reference path. Same function either way
         (tested)
-    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and,
-        with ``fused_kernels``, the information-gain chunk kernels (the first updates compile for
-        tens of seconds; needs a C++ compiler on CPU)
+    :param compile_networks: ``torch.compile`` the training update: conv encoder and decoder, the
+        recurrent scans of the world model and CRSPP (blocks of
+        :data:`~sb3_raif.raif.world_model.FILTER_BLOCK` steps), the preference rollout, the
+        imagination rollout and, with ``fused_kernels``, the information-gain chunk kernels (the
+        first updates compile for minutes with an empty Inductor cache; needs a C++ compiler on
+        CPU). Acting stays eager
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -205,7 +208,7 @@ class RAIFPolicy(BasePolicy):
         starts = detach_states(post)
         if self.crspp is not None:
             crspp_loss, pref_post, crspp_metrics = self.crspp.loss(
-                out["embed"], samples.is_first, post, samples.extras["rho"]
+                out["embed"], samples.is_first, post, samples.extras["rho"], compiled=self.compile_networks
             )
             loss = loss + crspp_loss
             metrics.update(crspp_metrics)
@@ -239,7 +242,9 @@ class RAIFPolicy(BasePolicy):
             if self.crspp is not None and pref_start is not None:
                 with th.no_grad():
                     # The preference rollout: CRSPP's prior rolled H steps action-free from its posterior.
-                    pref = self.crspp.imagine(pref_start, traj["action"].shape[0])
+                    pref = self.crspp.imagine(
+                        pref_start, traj["action"].shape[0], compiled=self.compile_networks
+                    )
                     target = self.crspp.get_feat(pref)[1:]
                 similarity = cosine_to_target(traj["feat"][1:], target)
                 g = g + p.g_similarity * similarity
@@ -298,6 +303,7 @@ class RAIFPolicy(BasePolicy):
             objective_fn=objective,
             start_cont=samples.cont.reshape(-1),
             frozen_modules=frozen_modules,
+            compiled=self.compile_networks,
         )
         extra = dict(getattr(objective, "metrics", {}))
         if self.use_actor_refresh and train_actor:

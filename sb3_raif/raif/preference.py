@@ -128,6 +128,11 @@ class CRSPP(LatentStateModel):
         """``h_t = GRU(SiLU(LN(W_s s_{t-1})), h_{t-1})``."""
         return self.gru(self.img_in(stoch.flatten(-2)), deter)
 
+    def _step_transition(
+        self, stoch: torch.Tensor, deter: torch.Tensor, step_input: torch.Tensor | None
+    ) -> torch.Tensor:
+        return self._transition(stoch, deter)  # action-free: no per-step input
+
     # ------------------------------------------------------------------ public API
     def img_step(self, state: Mapping[str, torch.Tensor], sample: bool = True) -> State:
         """One action-free prior step ``p_phi(s_t | s_{t-1})`` (eq. 5's transition prior).
@@ -170,6 +175,7 @@ class CRSPP(LatentStateModel):
         is_first: torch.Tensor,
         state: Mapping[str, torch.Tensor] | None = None,
         sample: bool = True,
+        compiled: bool = False,
     ) -> tuple[State, State]:
         """Filter whole sequences: :meth:`obs_step` over ``t = 0 .. T-1``.
 
@@ -181,6 +187,7 @@ class CRSPP(LatentStateModel):
         :param is_first: ``(B, T)`` reset flags.
         :param state: state before ``t = 0`` (``(B, ...)``), or ``None`` for the initial state.
         :param sample: sample the latents (True, training) or take their modes.
+        :param compiled: run the time loop in ``torch.compile`` blocks (as ``RSSM.observe``).
         :return: ``(post, prior)`` dicts of ``(B, T, ...)`` tensors.
         """
         batch, length = embed.shape[:2]
@@ -188,15 +195,11 @@ class CRSPP(LatentStateModel):
             raise ValueError(
                 f"embed {tuple(embed.shape)} and is_first {tuple(is_first.shape)} must share (B, T)"
             )
-        return self._filter(
-            embed,
-            is_first.to(torch.bool),
-            state,
-            sample,
-            lambda t, stoch, deter: self._transition(stoch, deter),
-        )
+        return self._filter(embed, is_first.to(torch.bool), state, sample, None, compiled)
 
-    def imagine(self, start: Mapping[str, torch.Tensor], horizon: int, sample: bool = True) -> State:
+    def imagine(
+        self, start: Mapping[str, torch.Tensor], horizon: int, sample: bool = True, compiled: bool = False
+    ) -> State:
         """Preference rollout: ``horizon`` action-free prior steps from ``start`` (eq. 7-8).
 
         ``s_hat_0 = start`` (typically the CRSPP posterior of each replayed row, flattened), then
@@ -209,6 +212,9 @@ class CRSPP(LatentStateModel):
         :param start: start states ``{"deter": (N, D), "stoch": (N, S, C), "logits": (N, S, C)}``.
         :param horizon: H >= 0.
         :param sample: sample the prior latents (True, as eq. 8's ``s_hat ~ p_phi``) or take modes.
+        :param compiled: run the rollout through ``torch.compile`` (training batches with
+            ``compile_networks``; 54 -> 38 ms at the tiny preset's 1,024 x 8; sampled latents then
+            use Inductor's random numbers).
         :return: ``{"deter": (H+1, N, D), "stoch": (H+1, N, S, C), "logits": (H+1, N, S, C)}``.
         """
         if horizon < 0:
@@ -217,6 +223,11 @@ class CRSPP(LatentStateModel):
             raise ValueError(
                 f"start states must be flattened to (N, ...), got deter {tuple(start['deter'].shape)}"
             )
+        rollout = self._compiled_fn("_rollout") if compiled else self._rollout
+        return rollout({key: start[key] for key in ("deter", "stoch", "logits")}, horizon, sample)
+
+    def _rollout(self, start: Mapping[str, torch.Tensor], horizon: int, sample: bool) -> State:
+        """The loop of :meth:`imagine`."""
         keys = ("deter", "stoch", "logits")
         out: dict[str, list[torch.Tensor]] = {key: [start[key]] for key in keys}
         state: Mapping[str, torch.Tensor] = start
@@ -248,6 +259,7 @@ class CRSPP(LatentStateModel):
         wm_post: Mapping[str, torch.Tensor],
         rho: torch.Tensor,
         state: Mapping[str, torch.Tensor] | None = None,
+        compiled: bool = False,
     ) -> tuple[torch.Tensor, State, dict[str, float]]:
         """CRSPP loss of one ``B x T`` batch (eq. 5).
 
@@ -275,6 +287,7 @@ class CRSPP(LatentStateModel):
         :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter`` and ``stoch``.
         :param rho: ``(B, T)`` preference rates in ``[-1, 1]`` (``rho_t`` belongs to ``o_t``).
         :param state: CRSPP state before ``t = 0``, or ``None``.
+        :param compiled: filter through ``torch.compile`` blocks (see ``observe``).
         :return: ``(loss, post, metrics)``: scalar loss; CRSPP posterior states ``(B, T, ...)``
             (attached; detach them as imagination starts); float metrics ``crspp/kl`` (the KL
             term), ``crspp/contrast`` (the contrast term), ``crspp/loss``,
@@ -286,7 +299,7 @@ class CRSPP(LatentStateModel):
         rho = rho.to(embed.dtype)
         if rho.shape != is_first.shape:
             raise ValueError(f"rho {tuple(rho.shape)} and is_first {tuple(is_first.shape)} must be (B, T)")
-        post, prior = self.observe(embed, is_first, state)
+        post, prior = self.observe(embed, is_first, state, compiled=compiled)
         # KL term of eq. 5, only where max(0, sgn rho_t) = 1.
         kl_step, kl_raw = balanced_kl_per_step(
             post["logits"], prior["logits"], self.unimix, p.free_bits, p.kl_dyn, p.kl_rep

@@ -71,8 +71,11 @@ class RAIF(OffPolicyAlgorithm):
         runs bf16 natively, else float32), ``"float32"`` or ``"bfloat16"`` (docs/speed.md)
     :param fused_kernels: chunked, fused information gain with its noise drawn on all CPU threads, and
         fused Adam (``False``: the reference path; the same function)
-    :param compile_networks: ``torch.compile`` the conv encoder and decoder for training batches and the
-        IG chunk kernels (the fastest configuration; the first updates compile for 10-30 s)
+    :param compile_networks: ``torch.compile`` of the training update's conv encoder and decoder, IG
+        chunk kernels, recurrent scans (world model and CRSPP filtering, in blocks of 4 steps),
+        preference rollout and imagination: the fastest configuration. The first updates compile
+        (minutes on a 2-core CPU with an empty Inductor cache, tens of seconds from the cache);
+        needs a C++ compiler on CPU
     :param tune_cpu: on CPU, settings that made the update about 15 % faster: glibc ``malloc`` keeps
         freed memory for reuse (process-wide: the process keeps its peak memory) and denormal floats
         flush to zero during the update steps (see :mod:`sb3_raif.common.performance`)

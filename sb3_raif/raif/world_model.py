@@ -167,6 +167,13 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
 # ----------------------------------------------------------------------------------------------
 # RSSM
 # ----------------------------------------------------------------------------------------------
+#: Steps of the filtering scan per ``torch.compile`` graph (``compile_networks``). Measured on the
+#: 2-core CPU, RSSM observe forward + backward at 16 x 64: eager 83 ms; one step per graph 68 ms;
+#: blocks of 4 steps 51 ms (25 s to compile); of 8 steps 42 ms (47 s); all 64 steps as one graph
+#: 45 ms (5 minutes to compile).
+FILTER_BLOCK = 4
+
+
 class LatentStateModel(nn.Module):
     """What the world model's RSSM and the CRSPP preference model share (eq. 3 and 5).
 
@@ -203,6 +210,7 @@ class LatentStateModel(nn.Module):
         self.obs_out_norm = nn.LayerNorm(units, eps=eps)
         self.obs_logits = nn.Linear(units, flat)
         self.learned_initial = preset.rssm_initial == "learned"
+        self._compiled: dict[str, Callable[..., Any]] | None = None  # see _compiled_fn
         if self.learned_initial:
             self.initial_deter = nn.Parameter(torch.zeros(preset.deter))
 
@@ -266,25 +274,35 @@ class LatentStateModel(nn.Module):
             if key in state
         }
 
+    def _step_transition(
+        self, stoch: torch.Tensor, deter: torch.Tensor, step_input: torch.Tensor | None
+    ) -> torch.Tensor:
+        """``h_t`` from ``(s_{t-1}, h_{t-1})`` and the step's projected input (the subclass's prior path)."""
+        raise NotImplementedError
+
     def _filter(
         self,
         embed: torch.Tensor,
         first: torch.Tensor,
         state: Mapping[str, torch.Tensor] | None,
         sample: bool,
-        transition: Callable[[int, torch.Tensor, torch.Tensor], torch.Tensor],
+        inputs: torch.Tensor | None,
+        compiled: bool = False,
     ) -> tuple[State, State]:
         """The filtering loop of ``observe``: reset at ``first``, transition, posterior, per step.
 
         The embedding projection runs for the whole sequence before the loop and the prior logits
         after it (the prior's sample is never fed back while filtering), so the loop holds only the
-        GRU and the posterior head.
+        GRU and the posterior head. Eager, the loop is one :meth:`_filter_block` over all ``T``
+        steps; ``compiled``, it runs :data:`FILTER_BLOCK` steps per call of the compiled block.
 
         :param embed: ``(B, T, E)`` observation embeddings
         :param first: ``(B, T)`` bool reset flags
         :param state: state before ``t = 0``, or ``None`` for the initial state
         :param sample: sample the latents or take their modes
-        :param transition: ``(t, stoch, deter) -> deter`` of step ``t`` (the subclass's prior path)
+        :param inputs: ``(B, T, U)`` per-step inputs of :meth:`_step_transition` (the projected
+            actions of the world model), or ``None`` (CRSPP)
+        :param compiled: run the loop through ``torch.compile`` (training batches)
         :return: ``(post, prior)`` dicts of ``(B, T, ...)`` tensors
         """
         batch, length = embed.shape[:2]
@@ -293,27 +311,82 @@ class LatentStateModel(nn.Module):
         start = initial if state is None else state
         deter, stoch = start["deter"], start["stoch"]
         init_deter, init_stoch = initial["deter"], initial["stoch"]
-        first_col = first[:, :, None]
+        reset = first[:, :, None]
+        block, size = self._filter_block, length
+        if compiled:
+            block, size = self._compiled_fn("_filter_block"), FILTER_BLOCK
+            # contiguous carries: the first block's (expanded) initial state and the later blocks'
+            # last-step slices would otherwise differ in strides and compile a second graph
+            init_deter, init_stoch = init_deter.contiguous(), init_stoch.contiguous()
+        pieces = []
+        for t0 in range(0, length, size):
+            steps = slice(t0, t0 + size)
+            if compiled:
+                deter, stoch = deter.contiguous(), stoch.contiguous()
+            piece = block(
+                deter,
+                stoch,
+                init_deter,
+                init_stoch,
+                reset[:, steps],
+                embed_proj[:, steps],
+                None if inputs is None else inputs[:, steps],
+                sample,
+            )
+            deter, stoch = piece[0][:, -1], piece[2][:, -1]
+            pieces.append(piece)
+        deter_seq, logits_seq, stoch_seq = (
+            parts[0] if len(parts) == 1 else torch.cat(parts, dim=1) for parts in zip(*pieces)
+        )
+        post = {"deter": deter_seq, "stoch": stoch_seq, "logits": logits_seq}
+        prior_logits = self.prior_logits(deter_seq)
+        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
+        return post, prior
+
+    def _filter_block(
+        self,
+        deter: torch.Tensor,
+        stoch: torch.Tensor,
+        init_deter: torch.Tensor,
+        init_stoch: torch.Tensor,
+        reset: torch.Tensor,
+        embed_proj: torch.Tensor,
+        inputs: torch.Tensor | None,
+        sample: bool,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``K = reset.shape[1]`` filtering steps from ``(deter, stoch)`` (see :meth:`_filter`).
+
+        :return: ``(deter, logits, stoch)`` of the ``K`` posterior states, ``(B, K, ...)`` each
+        """
         deters, logits_list, stochs = [], [], []
-        for t in range(length):
-            reset = first_col[:, t]
-            deter = torch.where(reset, init_deter, deter)
-            stoch = torch.where(reset[..., None], init_stoch, stoch)
-            deter = transition(t, stoch, deter)
-            logits = self._posterior_logits(deter, embed_proj[:, t])
+        for k in range(reset.shape[1]):
+            deter = torch.where(reset[:, k], init_deter, deter)
+            stoch = torch.where(reset[:, k, :, None], init_stoch, stoch)
+            deter = self._step_transition(stoch, deter, None if inputs is None else inputs[:, k])
+            logits = self._posterior_logits(deter, embed_proj[:, k])
             stoch = self._sample(logits, sample)
             deters.append(deter)
             logits_list.append(logits)
             stochs.append(stoch)
-        deter_seq = torch.stack(deters, dim=1)
-        post = {
-            "deter": deter_seq,
-            "stoch": torch.stack(stochs, dim=1),
-            "logits": torch.stack(logits_list, dim=1),
-        }
-        prior_logits = self.prior_logits(deter_seq)
-        prior = {"deter": deter_seq, "stoch": self._sample(prior_logits, sample), "logits": prior_logits}
-        return post, prior
+        return torch.stack(deters, dim=1), torch.stack(logits_list, dim=1), torch.stack(stochs, dim=1)
+
+    def _compiled_fn(self, name: str) -> Callable[..., Any]:
+        """``torch.compile`` of method ``name``, made on first use.
+
+        Kept outside the module tree (``state_dict`` keys and saving are unchanged) and never
+        pickled; shapes are static (a new batch shape compiles a new graph).
+        """
+        if self._compiled is None:
+            self._compiled = {}
+        fn = self._compiled.get(name)
+        if fn is None:
+            fn = self._compiled[name] = torch.compile(getattr(self, name), dynamic=False)
+        return fn
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(super().__getstate__())
+        state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
+        return state
 
     def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Model feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
@@ -361,6 +434,12 @@ class RSSM(LatentStateModel):
         """``h_t = GRU(SiLU(LN(W_s s + W_a a)), h_{t-1})`` with the action already projected."""
         x = self.img_in_stoch(stoch.flatten(-2)) + action_proj
         return self.gru(F.silu(self.img_in_norm(x)), deter)
+
+    def _step_transition(
+        self, stoch: torch.Tensor, deter: torch.Tensor, step_input: torch.Tensor | None
+    ) -> torch.Tensor:
+        assert step_input is not None  # the projected action of the step
+        return self._transition(stoch, deter, step_input)
 
     # ------------------------------------------------------------------ public API
     def img_step(self, state: Mapping[str, torch.Tensor], action: torch.Tensor, sample: bool = True) -> State:
@@ -448,6 +527,7 @@ class RSSM(LatentStateModel):
         is_first: torch.Tensor,
         state: Mapping[str, torch.Tensor] | None = None,
         sample: bool = True,
+        compiled: bool = False,
     ) -> tuple[State, State]:
         """Filter whole sequences: :meth:`obs_step` over ``t = 0 .. T-1``.
 
@@ -461,6 +541,9 @@ class RSSM(LatentStateModel):
         :param is_first: ``(B, T)`` reset flags.
         :param state: state before ``t = 0`` (``(B, ...)``), ``None`` for the initial state.
         :param sample: sample the latents (True, training) or take their modes.
+        :param compiled: run the time loop in ``torch.compile`` blocks of :data:`FILTER_BLOCK`
+            steps (training batches with ``compile_networks``; each new ``B x T`` compiles anew,
+            and sampled latents use Inductor's random numbers, not eager PyTorch's).
         :return: ``(post, prior)`` dicts of ``(B, T, ...)`` tensors.
         """
         batch, length = embed.shape[:2]
@@ -472,13 +555,7 @@ class RSSM(LatentStateModel):
         first = is_first.to(torch.bool)
         action = action.masked_fill(first[..., None], 0.0)
         action_proj = self.img_in_action(self._clip_action(action))  # (B, T, U), one matmul
-        return self._filter(
-            embed,
-            first,
-            state,
-            sample,
-            lambda t, stoch, deter: self._transition(stoch, deter, action_proj[:, t]),
-        )
+        return self._filter(embed, first, state, sample, action_proj, compiled)
 
     def imagine(self, action: torch.Tensor, state: Mapping[str, torch.Tensor]) -> State:
         """Open-loop prior rollout with given actions (e.g. for reports / videos).
@@ -701,7 +778,9 @@ class WorldModel(nn.Module):
         embed = embed.float()
         if embed_out is not None:
             embed_out["embed"] = embed
-        post, prior = self.rssm.observe(embed, samples.action, samples.is_first, state)
+        post, prior = self.rssm.observe(
+            embed, samples.action, samples.is_first, state, compiled=self._compiled is not None
+        )
         feat = self.rssm.get_feat(post)  # (B, T, F)
         terms: dict[str, torch.Tensor] = {}
         loss = feat.new_zeros(())

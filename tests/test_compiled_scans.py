@@ -1,0 +1,159 @@
+"""The compiled scans (``compile_networks``) compute what the eager ones compute.
+
+Inductor draws its own random numbers; with ``torch._inductor.config.fallback_random`` it calls
+PyTorch's eager random ops instead, in program order (each step's sample depends on the previous
+one, so the order is forced), which makes sampled runs comparable number for number. Tolerance
+1e-5: the same float32 arithmetic, fused and reordered by Inductor.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import pytest
+import torch as th
+
+from sb3_raif.common.networks import frozen
+from sb3_raif.common.presets import get_preset
+from sb3_raif.raif import behavior as behavior_module
+from sb3_raif.raif.behavior import Behavior, imagine
+from sb3_raif.raif.preference import CRSPP
+from sb3_raif.raif.world_model import FILTER_BLOCK, RSSM, WorldModel
+
+pytestmark = pytest.mark.skipif(
+    shutil.which("g++") is None and shutil.which("c++") is None, reason="torch.compile needs a C++ compiler"
+)
+
+PRESET = get_preset("debug")
+EMBED, ACTION = 24, 2
+
+
+@pytest.fixture(autouse=True)
+def eager_random_numbers():
+    import torch._dynamo
+    import torch._inductor.config
+
+    torch._dynamo.reset()
+    with torch._inductor.config.patch(fallback_random=True):
+        yield
+    torch._dynamo.reset()
+
+
+def _grads(loss: th.Tensor, tensors: list[th.Tensor]) -> list[th.Tensor]:
+    return list(th.autograd.grad(loss, tensors, allow_unused=True))
+
+
+def _observe_run(model, embed, action, is_first, compiled: bool):
+    th.manual_seed(3)
+    if isinstance(model, RSSM):
+        post, prior = model.observe(embed, action, is_first, compiled=compiled)
+    else:
+        post, prior = model.observe(embed, is_first, compiled=compiled)
+    # every output enters the loss, the one-hot samples through their straight-through gradient
+    loss = (
+        post["deter"].square().sum()
+        + (post["logits"] * prior["logits"]).sum() * 1e-2
+        + (post["stoch"] * post["logits"]).sum()
+        + (prior["stoch"] * prior["logits"]).sum()
+    )
+    params = [p for p in model.parameters() if p.requires_grad]
+    return post, prior, _grads(loss, [embed, *params])
+
+
+@pytest.mark.parametrize("kind", ["rssm", "crspp"])
+def test_compiled_filter_matches_eager(kind):
+    th.manual_seed(0)
+    model = RSSM(ACTION, EMBED, PRESET) if kind == "rssm" else CRSPP(EMBED, PRESET)
+    batch, length = 3, FILTER_BLOCK + 2  # a full block and a ragged one
+    embed = th.randn(batch, length, EMBED, requires_grad=True)
+    action = th.rand(batch, length, ACTION) * 2 - 1
+    is_first = th.zeros(batch, length)
+    is_first[:, 0] = 1
+    is_first[1, FILTER_BLOCK + 1] = 1  # a reset inside the second block
+    eager = _observe_run(model, embed, action, is_first, compiled=False)
+    compiled = _observe_run(model, embed, action, is_first, compiled=True)
+    for part in (0, 1):
+        for key in ("deter", "stoch", "logits"):
+            th.testing.assert_close(compiled[part][key], eager[part][key], atol=1e-5, rtol=1e-5)
+    for got, want in zip(compiled[2], eager[2]):
+        assert (got is None) == (want is None)
+        if want is not None:
+            th.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+    stoch = compiled[0]["stoch"]
+    assert th.equal(stoch.sum(-1), th.ones_like(stoch.sum(-1)))  # still one-hot samples
+
+
+def test_compiled_preference_rollout_matches_eager():
+    th.manual_seed(0)
+    crspp = CRSPP(EMBED, PRESET)
+    n, flat = 5, PRESET.stoch * PRESET.classes
+    index = th.randint(PRESET.classes, (n, PRESET.stoch))
+    start = {
+        "deter": th.randn(n, PRESET.deter),
+        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
+        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
+    }
+    runs = []
+    for compiled in (False, True):
+        th.manual_seed(5)
+        with th.no_grad():
+            runs.append(crspp.imagine(start, 3, compiled=compiled))
+    for key in ("deter", "stoch", "logits"):
+        th.testing.assert_close(runs[1][key], runs[0][key], atol=1e-5, rtol=1e-5)
+    assert runs[1]["stoch"].shape == (4, n, PRESET.stoch, PRESET.classes) and flat > 0
+
+
+def test_compiled_imagination_matches_eager(monkeypatch):
+    monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
+    th.manual_seed(0)
+    world_model = WorldModel({"image": (3, 16, 16)}, ACTION, PRESET)
+    behavior = Behavior(PRESET, world_model.feat_dim, ACTION)
+    n = 6
+    index = th.randint(PRESET.classes, (n, PRESET.stoch))
+    start = {
+        "deter": th.randn(n, PRESET.deter),
+        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
+        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
+    }
+    runs = []
+    for fn in (imagine, behavior_module.compiled_imagine()):
+        th.manual_seed(7)
+        with frozen(world_model):
+            traj = fn(world_model, behavior.actor, start, 3)
+        loss = (traj["feat"].square().sum() + traj["action"].sum() + traj["policy_entropy"].sum()) * 1e-2
+        runs.append((traj, _grads(loss, list(behavior.actor.parameters()))))
+    (eager, eager_grads), (compiled, compiled_grads) = runs
+    for key in ("deter", "stoch", "logits", "feat", "action", "policy_entropy"):
+        th.testing.assert_close(compiled[key], eager[key], atol=1e-5, rtol=1e-5)
+    for got, want in zip(compiled_grads, eager_grads):
+        th.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+    assert any(g.abs().sum() > 0 for g in eager_grads)  # the actor is trained through the dynamics
+
+
+def test_raif_trains_with_compiled_networks():
+    """End to end: the compiled update (every compiled part on) runs, learns finite losses and
+    leaves the weights it compiled as plain state (save keys unchanged)."""
+    import gymnasium as gym
+
+    import sb3_raif  # noqa: F401
+    from sb3_raif import RAIF
+
+    env = gym.make("sb3_raif/PixelMountainCar-v0")
+    model = RAIF(
+        "MultiCamPolicy",
+        env,
+        preset="debug",
+        seed=0,
+        learning_starts=64,
+        train_ratio=32,
+        compile_networks=True,
+    )
+    keys = set(model.policy.state_dict())
+    model.learn(96)
+    assert model.logger.name_to_value  # losses were logged
+    values = {
+        k: v for k, v in model.logger.name_to_value.items() if k.startswith(("world_model/", "behavior/"))
+    }
+    assert values and all(v == v and abs(v) < float("inf") for v in values.values())
+    assert set(model.policy.state_dict()) == keys
+    assert model.policy.world_model.rssm._compiled and model.policy.crspp._compiled
