@@ -157,3 +157,40 @@ def test_raif_trains_with_compiled_networks():
     assert values and all(v == v and abs(v) < float("inf") for v in values.values())
     assert set(model.policy.state_dict()) == keys
     assert model.policy.world_model.rssm._compiled and model.policy.crspp._compiled
+
+
+def test_compiled_behaviour_losses_match_eager(monkeypatch):
+    """The compiled heads, returns and losses of ``Behavior.losses`` equal the eager ones."""
+    import copy
+
+    monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
+    th.manual_seed(0)
+    world_model = WorldModel({"image": (3, 16, 16)}, ACTION, PRESET)
+    behavior = Behavior(PRESET, world_model.feat_dim, ACTION)
+    n = 6
+    index = th.randint(PRESET.classes, (n, PRESET.stoch))
+    start = {
+        "deter": th.randn(n, PRESET.deter),
+        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
+        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
+    }
+    start_cont = th.tensor([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
+    runs = []
+    for compiled in (False, True):
+        copy_ = copy.deepcopy(behavior)  # same weights and return-normaliser state for both runs
+        th.manual_seed(11)
+        actor_loss, critic_loss, metrics, _ = copy_.losses(
+            world_model, start, start_cont=start_cont, horizon=3, compiled=compiled
+        )
+        params = list(copy_.actor.parameters()) + list(copy_.critic.trainable_parameters())
+        grads = th.autograd.grad(actor_loss + critic_loss, params, allow_unused=True)
+        runs.append((actor_loss, critic_loss, metrics, grads, copy_.return_normalizer.high.clone()))
+    (a0, c0, m0, g0, h0), (a1, c1, m1, g1, h1) = runs
+    th.testing.assert_close(a1, a0, atol=1e-5, rtol=1e-4)
+    th.testing.assert_close(c1, c0, atol=1e-5, rtol=1e-4)
+    th.testing.assert_close(h1, h0)
+    assert m1.keys() == m0.keys()
+    for got, want in zip(g1, g0):
+        assert (got is None) == (want is None)
+        if want is not None:
+            th.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)

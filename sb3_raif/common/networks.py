@@ -19,8 +19,8 @@ format, so the channel LayerNorm is a contiguous last-dimension LayerNorm withou
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping
-from typing import TYPE_CHECKING
+from collections.abc import Callable, Iterator, Mapping
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import nn
@@ -130,6 +130,31 @@ class ChannelLayerNorm(nn.Module):
 # ----------------------------------------------------------------------------------------------
 # MLP and GRU
 # ----------------------------------------------------------------------------------------------
+class CompiledMethods:
+    """Mixin for modules whose methods can run through ``torch.compile`` (``compile_networks``).
+
+    :meth:`_compiled_fn` compiles a bound method on first use and keeps it in a plain dict
+    outside the module tree, so ``state_dict`` keys and saving are unchanged; it is never
+    pickled (rebuilt on demand after loading or copying). Shapes are static: a new input shape
+    compiles a new graph.
+    """
+
+    _compiled: dict[str, Callable[..., Any]] | None = None
+
+    def _compiled_fn(self, name: str) -> Callable[..., Any]:
+        if self._compiled is None:
+            self._compiled = {}
+        fn = self._compiled.get(name)
+        if fn is None:
+            fn = self._compiled[name] = torch.compile(getattr(self, name), dynamic=False)
+        return fn
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(super().__getstate__())  # type: ignore[misc]
+        state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
+        return state
+
+
 class MLP(nn.Module):
     """``layers`` blocks of ``Linear -> LayerNorm -> SiLU`` and an optional output ``Linear``.
 

@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from sb3_raif.common.distributions import BoundedTanhNormal, OneHotDist, TwoHotDist, make_bins
-from sb3_raif.common.networks import MLP, frozen
+from sb3_raif.common.networks import MLP, CompiledMethods, frozen
 from sb3_raif.common.normalization import ReturnNormalizer
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.common.returns import lambda_return
@@ -203,7 +203,7 @@ def compiled_imagine() -> Callable[..., Traj]:
     return _compiled_imagine
 
 
-class Behavior(nn.Module):
+class Behavior(CompiledMethods, nn.Module):
     """Actor, critic and return normaliser of the R-AIF agent, with their losses (eq. 7-10).
 
     :param preset: a :class:`Preset` or its name.
@@ -254,6 +254,52 @@ class Behavior(nn.Module):
             return (logits > 0).to(logits.dtype)
         return torch.sigmoid(logits)
 
+    # The four steps of :meth:`losses` around the objective hook and the (stateful) return
+    # normaliser; each is one ``torch.compile`` graph with ``compiled=True``.
+    def _imagined_heads(
+        self, world_model: WorldModel, next_feat: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(r_hat, c)`` of the imagined states ``s_1 .. s_H``, each ``(H, N)``."""
+        reward = world_model.reward_dist(next_feat).mean()
+        return reward, self._continue(world_model.cont_logits(next_feat))
+
+    def _value_and_return(
+        self, feat: torch.Tensor, objective: torch.Tensor, cont: torch.Tensor, first_cont: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Critic values ``(H+1, N)`` (differentiable in the states), lambda-returns ``(H, N)``
+        (eq. 8) and the stop-gradient weights ``(H+1, N)``."""
+        value = self.critic(feat).mean()
+        ret = lambda_return(objective, value[1:], cont, self.gamma, self.lam)
+        with torch.no_grad():
+            disc = torch.cat([first_cont[None], self.gamma * cont], dim=0)
+            weight = torch.cumprod(disc, dim=0)  # weight_0 = start cont
+        return value, ret, weight
+
+    def _actor_loss(
+        self,
+        ret: torch.Tensor,
+        value: torch.Tensor,
+        scale: torch.Tensor,
+        next_logits: torch.Tensor,
+        policy_entropy: torch.Tensor,
+        weight: torch.Tensor,
+        unimix: float,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(advantage, prior entropy, actor loss)`` of eq. 10 (without the extra term)."""
+        p = self.preset
+        adv = (ret - value[:-1]) / scale  # PEMA(G, v), offsets cancel
+        prior_entropy = OneHotDist(next_logits, unimix).entropy()
+        actor_terms = -adv - p.actor_entropy * policy_entropy - p.state_entropy * prior_entropy
+        return adv, prior_entropy, (weight[:-1] * actor_terms).mean()
+
+    def _critic_loss(self, feat: torch.Tensor, ret: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+        """Eq. 9 with DreamerV3's two-hot loss and slow-critic regulariser."""
+        state_feat = feat[:-1].detach()
+        dist = self.critic(state_feat)
+        slow_mean = self.critic.slow_dist(state_feat).mean()
+        critic_terms = -dist.log_prob(ret.detach()) - self.preset.critic_slow_reg * dist.log_prob(slow_mean)
+        return (weight[:-1] * critic_terms).mean()
+
     def losses(
         self,
         world_model: WorldModel,
@@ -290,7 +336,8 @@ class Behavior(nn.Module):
         :param horizon: imagination horizon (default ``preset.imagination_horizon``).
         :param frozen_modules: further modules used by the hooks that the actor loss must not
             train (e.g. the CRSPP model and the IG ensemble).
-        :param compiled: roll out through :func:`compiled_imagine` (``compile_networks``).
+        :param compiled: roll out through :func:`compiled_imagine` and run the heads, returns and
+            losses as compiled graphs (``compile_networks``).
         :return: ``(actor_loss, critic_loss, metrics, traj)``.
         """
         p = self.preset
@@ -307,30 +354,24 @@ class Behavior(nn.Module):
             first_cont = start_cont.detach().reshape(n).to(start["deter"].dtype)
         extra_metrics: dict[str, Any] = {}
 
+        method = self._compiled_fn if compiled else (lambda name: getattr(self, name))
         with frozen(world_model, self.critic, *frozen_modules):
             traj = (compiled_imagine() if compiled else imagine)(world_model, self.actor, start, horizon)
             feat = traj["feat"]
-            next_feat = feat[1:]
-            traj["reward"] = world_model.reward_dist(next_feat).mean()
-            cont = self._continue(world_model.cont_logits(next_feat))
-            traj["cont"] = cont
+            traj["reward"], traj["cont"] = method("_imagined_heads")(world_model, feat[1:])
+            cont = traj["cont"]
             objective = traj["reward"] if objective_fn is None else objective_fn(traj)
             if objective.shape != (horizon, n):
                 raise ValueError(
                     f"objective_fn must return shape {(horizon, n)}, got {tuple(objective.shape)}"
                 )
             traj["objective"] = objective
-            value = self.critic(feat).mean()  # (H+1, N), differentiable in the states
-            ret = lambda_return(objective, value[1:], cont, self.gamma, self.lam)  # (H, N), eq. 8
-            with torch.no_grad():
-                disc = torch.cat([first_cont[None], self.gamma * cont], dim=0)
-                weight = torch.cumprod(disc, dim=0)  # weight_0 = start cont
+            value, ret, weight = method("_value_and_return")(feat, objective, cont, first_cont)
             self.return_normalizer.update(ret)
             scale = self.return_normalizer.scale
-            adv = (ret - value[:-1]) / scale  # PEMA(G, v), offsets cancel
-            prior_entropy = OneHotDist(traj["logits"][1:], world_model.rssm.unimix).entropy()
-            actor_terms = -adv - p.actor_entropy * traj["policy_entropy"] - p.state_entropy * prior_entropy
-            actor_loss = (weight[:-1] * actor_terms).mean()
+            adv, prior_entropy, actor_loss = method("_actor_loss")(
+                ret, value, scale, traj["logits"][1:], traj["policy_entropy"], weight, world_model.rssm.unimix
+            )
             traj.update(value=value, weight=weight, prior_entropy=prior_entropy)
             traj["return"] = ret
             traj["advantage"] = adv
@@ -338,13 +379,7 @@ class Behavior(nn.Module):
                 extra_loss, extra_metrics = extra_actor_loss_fn(traj)
                 actor_loss = actor_loss + extra_loss
 
-        # Critic (eq. 9 with DreamerV3's two-hot loss and slow-critic regulariser).
-        state_feat = feat[:-1].detach()
-        target = ret.detach()
-        dist = self.critic(state_feat)
-        slow_mean = self.critic.slow_dist(state_feat).mean()
-        critic_terms = -dist.log_prob(target) - p.critic_slow_reg * dist.log_prob(slow_mean)
-        critic_loss = (weight[:-1] * critic_terms).mean()
+        critic_loss = method("_critic_loss")(feat, ret, weight)
 
         with torch.no_grad():
             raw = {

@@ -39,7 +39,7 @@ from sb3_raif.common.distributions import (
     straight_through,
     symlog,
 )
-from sb3_raif.common.networks import MLP, LayerNormGRUCell, MultiDecoder, MultiEncoder
+from sb3_raif.common.networks import MLP, CompiledMethods, LayerNormGRUCell, MultiDecoder, MultiEncoder
 from sb3_raif.common.performance import autocast
 from sb3_raif.common.presets import Preset, get_preset
 
@@ -174,7 +174,7 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
 FILTER_BLOCK = 4
 
 
-class LatentStateModel(nn.Module):
+class LatentStateModel(CompiledMethods, nn.Module):
     """What the world model's RSSM and the CRSPP preference model share (eq. 3 and 5).
 
     Discrete latents of ``stoch x classes`` with unimix, the prior head on ``deter``
@@ -210,7 +210,6 @@ class LatentStateModel(nn.Module):
         self.obs_out_norm = nn.LayerNorm(units, eps=eps)
         self.obs_logits = nn.Linear(units, flat)
         self.learned_initial = preset.rssm_initial == "learned"
-        self._compiled: dict[str, Callable[..., Any]] | None = None  # see _compiled_fn
         if self.learned_initial:
             self.initial_deter = nn.Parameter(torch.zeros(preset.deter))
 
@@ -369,24 +368,6 @@ class LatentStateModel(nn.Module):
             logits_list.append(logits)
             stochs.append(stoch)
         return torch.stack(deters, dim=1), torch.stack(logits_list, dim=1), torch.stack(stochs, dim=1)
-
-    def _compiled_fn(self, name: str) -> Callable[..., Any]:
-        """``torch.compile`` of method ``name``, made on first use.
-
-        Kept outside the module tree (``state_dict`` keys and saving are unchanged) and never
-        pickled; shapes are static (a new batch shape compiles a new graph).
-        """
-        if self._compiled is None:
-            self._compiled = {}
-        fn = self._compiled.get(name)
-        if fn is None:
-            fn = self._compiled[name] = torch.compile(getattr(self, name), dynamic=False)
-        return fn
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(super().__getstate__())
-        state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
-        return state
 
     def get_feat(self, state: Mapping[str, torch.Tensor]) -> torch.Tensor:
         """Model feature ``concat(deter, flat(stoch))`` of shape ``(..., D + S * C)``."""
