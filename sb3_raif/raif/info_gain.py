@@ -298,9 +298,11 @@ class _ChunkedInfoGain(torch.autograd.Function):
         return (grad_x, *gw, None, None, None, None, None, None)
 
 
-#: States per chunk of :class:`_ChunkedInfoGain`: ``4 x 128 x 1024`` floats (2 MB) per member
-#: output fit the L2 cache; 64 to 1,024 were measured, 128 was fastest.
-IG_CHUNK = 128
+#: States per chunk of :class:`_ChunkedInfoGain` (``4 x 256 x 1024`` floats, 4 MB, per member
+#: output). Measured at the tiny preset (eq. 13 forward + backward on 8,192 states with the noise
+#: and hidden layers, 2-core CPU): 32 to 1,024 states per chunk; 256 was fastest both compiled
+#: (331 ms; 353 at 128, 462 at 32, 347 at 1,024) and eager (349 ms; 364 at 128).
+IG_CHUNK = 256
 
 
 class InfoGainEnsemble(nn.Module):

@@ -71,9 +71,9 @@ class RAIFPolicy(BasePolicy):
     :param compile_networks: ``torch.compile`` the training update: conv encoder and decoder, the
         recurrent scans of the world model and CRSPP (blocks of
         :data:`~sb3_raif.raif.world_model.FILTER_BLOCK` steps), the preference rollout, the
-        imagination rollout and, with ``fused_kernels``, the information-gain chunk kernels (the
-        first updates compile for minutes with an empty Inductor cache; needs a C++ compiler on
-        CPU). Acting stays eager
+        imagination rollout, the behaviour losses and, with ``fused_kernels``, the
+        information-gain chunk kernels (the first update compiles for minutes with an empty
+        Inductor cache; needs a C++ compiler on CPU). Acting stays eager
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``

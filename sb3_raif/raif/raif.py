@@ -73,9 +73,9 @@ class RAIF(OffPolicyAlgorithm):
         fused Adam (``False``: the reference path; the same function)
     :param compile_networks: ``torch.compile`` of the training update's conv encoder and decoder, IG
         chunk kernels, recurrent scans (world model and CRSPP filtering, in blocks of 4 steps),
-        preference rollout and imagination: the fastest configuration. The first updates compile
-        (minutes on a 2-core CPU with an empty Inductor cache, tens of seconds from the cache);
-        needs a C++ compiler on CPU
+        preference rollout, imagination and behaviour losses: the fastest configuration. The first
+        update compiles (about 2 minutes on a 2-core CPU with an empty Inductor cache, 16 s from the
+        cache); needs a C++ compiler on CPU
     :param tune_cpu: on CPU, settings that made the update about 15 % faster: glibc ``malloc`` keeps
         freed memory for reuse (process-wide: the process keeps its peak memory) and denormal floats
         flush to zero during the update steps (see :mod:`sb3_raif.common.performance`)
