@@ -43,6 +43,22 @@ def _grads(loss: th.Tensor, tensors: list[th.Tensor]) -> list[th.Tensor]:
     return list(th.autograd.grad(loss, tensors, allow_unused=True))
 
 
+def _start_states(n: int) -> dict[str, th.Tensor]:
+    """``n`` flattened start states with one-hot ``stoch``, as imagination receives them."""
+    index = th.randint(PRESET.classes, (n, PRESET.stoch))
+    return {
+        "deter": th.randn(n, PRESET.deter),
+        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
+        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
+    }
+
+
+def _imagination_setup() -> tuple[WorldModel, Behavior, dict[str, th.Tensor]]:
+    th.manual_seed(0)
+    world_model = WorldModel({"image": (3, 16, 16)}, ACTION, PRESET)
+    return world_model, Behavior(PRESET, world_model.feat_dim, ACTION), _start_states(6)
+
+
 def _observe_run(model, embed, action, is_first, compiled: bool):
     th.manual_seed(3)
     if isinstance(model, RSSM):
@@ -86,13 +102,8 @@ def test_compiled_filter_matches_eager(kind):
 def test_compiled_preference_rollout_matches_eager():
     th.manual_seed(0)
     crspp = CRSPP(EMBED, PRESET)
-    n, flat = 5, PRESET.stoch * PRESET.classes
-    index = th.randint(PRESET.classes, (n, PRESET.stoch))
-    start = {
-        "deter": th.randn(n, PRESET.deter),
-        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
-        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
-    }
+    n = 5
+    start = _start_states(n)
     runs = []
     for compiled in (False, True):
         th.manual_seed(5)
@@ -100,21 +111,12 @@ def test_compiled_preference_rollout_matches_eager():
             runs.append(crspp.imagine(start, 3, compiled=compiled))
     for key in ("deter", "stoch", "logits"):
         th.testing.assert_close(runs[1][key], runs[0][key], atol=1e-5, rtol=1e-5)
-    assert runs[1]["stoch"].shape == (4, n, PRESET.stoch, PRESET.classes) and flat > 0
+    assert runs[1]["stoch"].shape == (4, n, PRESET.stoch, PRESET.classes)
 
 
 def test_compiled_imagination_matches_eager(monkeypatch):
     monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
-    th.manual_seed(0)
-    world_model = WorldModel({"image": (3, 16, 16)}, ACTION, PRESET)
-    behavior = Behavior(PRESET, world_model.feat_dim, ACTION)
-    n = 6
-    index = th.randint(PRESET.classes, (n, PRESET.stoch))
-    start = {
-        "deter": th.randn(n, PRESET.deter),
-        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
-        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
-    }
+    world_model, behavior, start = _imagination_setup()
     runs = []
     for fn in (imagine, behavior_module.compiled_imagine()):
         th.manual_seed(7)
@@ -164,16 +166,7 @@ def test_compiled_behaviour_losses_match_eager(monkeypatch):
     import copy
 
     monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
-    th.manual_seed(0)
-    world_model = WorldModel({"image": (3, 16, 16)}, ACTION, PRESET)
-    behavior = Behavior(PRESET, world_model.feat_dim, ACTION)
-    n = 6
-    index = th.randint(PRESET.classes, (n, PRESET.stoch))
-    start = {
-        "deter": th.randn(n, PRESET.deter),
-        "stoch": th.nn.functional.one_hot(index, PRESET.classes).float(),
-        "logits": th.randn(n, PRESET.stoch, PRESET.classes),
-    }
+    world_model, behavior, start = _imagination_setup()
     start_cont = th.tensor([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
     runs = []
     for compiled in (False, True):
