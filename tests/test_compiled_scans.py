@@ -132,10 +132,14 @@ def test_compiled_imagination_matches_eager(monkeypatch):
     assert any(g.abs().sum() > 0 for g in eager_grads)  # the actor is trained through the dynamics
 
 
-def test_raif_trains_with_compiled_networks():
-    """End to end: the compiled update (every compiled part on) runs, learns finite losses and
-    leaves the weights it compiled as plain state (save keys unchanged)."""
+def test_raif_trains_with_compiled_networks(tmp_path):
+    """End to end: the compiled update (every compiled part on) runs, learns finite losses,
+    leaves the weights it compiled as plain state (save keys unchanged), and a model with compiled
+    graphs saves, copies and loads (the graphs are not pickled)."""
+    import copy
+
     import gymnasium as gym
+    import numpy as np
 
     import sb3_raif  # noqa: F401
     from sb3_raif import RAIF
@@ -159,6 +163,19 @@ def test_raif_trains_with_compiled_networks():
     assert values and all(v == v and abs(v) < float("inf") for v in values.values())
     assert set(model.policy.state_dict()) == keys
     assert model.policy.world_model.rssm._compiled and model.policy.crspp._compiled
+    assert model.policy.behavior._compiled
+    copy.deepcopy(model.policy)  # compiled graphs are dropped, not copied
+    obs, _ = env.reset(seed=1)
+    model.save(tmp_path / "compiled")
+    loaded = RAIF.load(tmp_path / "compiled", env=env)
+    assert loaded.compile_networks and loaded.policy.compile_networks
+    state = None
+    for _ in range(3):
+        action, state = model.predict(obs, state=state, deterministic=True)
+    state = None
+    for _ in range(3):
+        loaded_action, state = loaded.predict(obs, state=state, deterministic=True)
+    np.testing.assert_allclose(loaded_action, action, atol=1e-6)
 
 
 def test_compiled_behaviour_losses_match_eager(monkeypatch):

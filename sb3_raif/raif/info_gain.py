@@ -159,6 +159,20 @@ class _InfoGainPerDim(torch.autograd.Function):
         return grad_mean, grad_raw, None, None, None, None
 
 
+def _head(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``x @ w + b`` of all members ``(N, m, D)``.
+
+    Eager, one ``baddbmm``. Under ``torch.compile`` the bias is added after a plain ``bmm``, where
+    Inductor fuses it into the elementwise kernel that follows: ``baddbmm`` first copies the
+    broadcast bias into its whole output and its GEMM then accumulates onto it. Measured at the
+    tiny preset (eq. 13 forward + backward on 8,192 states, 2-core CPU): compiled 336-341 -> 280-285
+    ms; eager the fused ``baddbmm`` stays faster (349 vs 372 ms).
+    """
+    if torch.compiler.is_compiling():
+        return torch.bmm(x, w) + b
+    return torch.baddbmm(b, x, w)
+
+
 def _chunk_samples(
     x: torch.Tensor,
     noise: torch.Tensor,
@@ -169,8 +183,8 @@ def _chunk_samples(
     """Centred member samples, sigma and Bessel variance of one chunk ``(N, m, D)``."""
     w_mean, b_mean, w_std, b_std = heads
     n = x.shape[0]
-    std = torch.baddbmm(b_std, x, w_std).sigmoid_().mul_(hi - lo).add_(lo)
-    centred = torch.baddbmm(b_mean, x, w_mean).addcmul_(std, noise)  # samples s_i
+    std = _head(x, w_std, b_std).sigmoid_().mul_(hi - lo).add_(lo)
+    centred = _head(x, w_mean, b_mean).addcmul_(std, noise)  # samples s_i
     centred.sub_(centred.mean(0, keepdim=True))
     var = centred[0].square()
     for i in range(1, n):  # unrolled member reduction (as in _InfoGainPerDim)
