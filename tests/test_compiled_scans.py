@@ -15,8 +15,7 @@ import torch as th
 
 from sb3_raif.common.networks import frozen
 from sb3_raif.common.presets import get_preset
-from sb3_raif.raif import behavior as behavior_module
-from sb3_raif.raif.behavior import Behavior, imagine
+from sb3_raif.raif.behavior import Behavior
 from sb3_raif.raif.preference import CRSPP
 from sb3_raif.raif.world_model import FILTER_BLOCK, RSSM, WorldModel
 
@@ -114,14 +113,13 @@ def test_compiled_preference_rollout_matches_eager():
     assert runs[1]["stoch"].shape == (4, n, PRESET.stoch, PRESET.classes)
 
 
-def test_compiled_imagination_matches_eager(monkeypatch):
-    monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
+def test_compiled_imagination_matches_eager():
     world_model, behavior, start = _imagination_setup()
     runs = []
-    for fn in (imagine, behavior_module.compiled_imagine()):
+    for fn in (behavior._imagine, behavior._compiled_fn("_imagine")):
         th.manual_seed(7)
         with frozen(world_model):
-            traj = fn(world_model, behavior.actor, start, 3)
+            traj = fn(world_model, start, 3)
         loss = (traj["feat"].square().sum() + traj["action"].sum() + traj["policy_entropy"].sum()) * 1e-2
         runs.append((traj, _grads(loss, list(behavior.actor.parameters()))))
     (eager, eager_grads), (compiled, compiled_grads) = runs
@@ -178,11 +176,10 @@ def test_raif_trains_with_compiled_networks(tmp_path):
     np.testing.assert_allclose(loaded_action, action, atol=1e-6)
 
 
-def test_compiled_behaviour_losses_match_eager(monkeypatch):
+def test_compiled_behaviour_losses_match_eager():
     """The compiled heads, returns and losses of ``Behavior.losses`` equal the eager ones."""
     import copy
 
-    monkeypatch.setattr(behavior_module, "_compiled_imagine", None)  # compile under fallback_random
     world_model, behavior, start = _imagination_setup()
     start_cont = th.tensor([1.0, 1.0, 0.0, 1.0, 1.0, 1.0])
     runs = []

@@ -187,22 +187,6 @@ def imagine(world_model: WorldModel, actor: Actor, start: Mapping[str, torch.Ten
     }
 
 
-_compiled_imagine: Callable[..., Traj] | None = None
-
-
-def compiled_imagine() -> Callable[..., Traj]:
-    """:func:`imagine` through ``torch.compile`` (made on first use; ``compile_networks``).
-
-    Static shapes: a new ``N`` or horizon compiles a new graph. Measured at the tiny preset
-    (1,024 starts x 8 steps, forward + backward, 2-core CPU): 186 -> 163 ms, about 50 s to compile
-    (cached by Inductor on disk). Sampled actions and latents then use Inductor's random numbers.
-    """
-    global _compiled_imagine
-    if _compiled_imagine is None:
-        _compiled_imagine = torch.compile(imagine, dynamic=False)
-    return _compiled_imagine
-
-
 class Behavior(CompiledMethods, nn.Module):
     """Actor, critic and return normaliser of the R-AIF agent, with their losses (eq. 7-10).
 
@@ -254,8 +238,13 @@ class Behavior(CompiledMethods, nn.Module):
             return (logits > 0).to(logits.dtype)
         return torch.sigmoid(logits)
 
-    # The four steps of :meth:`losses` around the objective hook and the (stateful) return
-    # normaliser; each is one ``torch.compile`` graph with ``compiled=True``.
+    # The rollout and the four steps of :meth:`losses` around the objective hook and the
+    # (stateful) return normaliser; each is one ``torch.compile`` graph with ``compiled=True``
+    # (the rollout at the tiny preset, 1,024 starts x 8 steps fwd + bwd on 2 cores: 186 -> 163 ms).
+    def _imagine(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], horizon: int) -> Traj:
+        """:func:`imagine` with this actor."""
+        return imagine(world_model, self.actor, start, horizon)
+
     def _imagined_heads(
         self, world_model: WorldModel, next_feat: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -336,8 +325,8 @@ class Behavior(CompiledMethods, nn.Module):
         :param horizon: imagination horizon (default ``preset.imagination_horizon``).
         :param frozen_modules: further modules used by the hooks that the actor loss must not
             train (e.g. the CRSPP model and the IG ensemble).
-        :param compiled: roll out through :func:`compiled_imagine` and run the heads, returns and
-            losses as compiled graphs (``compile_networks``).
+        :param compiled: run the rollout, heads, returns and losses as compiled graphs
+            (``compile_networks``; sampled actions and latents then use Inductor's random numbers).
         :return: ``(actor_loss, critic_loss, metrics, traj)``.
         """
         p = self.preset
@@ -356,7 +345,7 @@ class Behavior(CompiledMethods, nn.Module):
 
         method = self._compiled_fn if compiled else (lambda name: getattr(self, name))
         with frozen(world_model, self.critic, *frozen_modules):
-            traj = (compiled_imagine() if compiled else imagine)(world_model, self.actor, start, horizon)
+            traj = method("_imagine")(world_model, start, horizon)
             feat = traj["feat"]
             traj["reward"], traj["cont"] = method("_imagined_heads")(world_model, feat[1:])
             cont = traj["cont"]

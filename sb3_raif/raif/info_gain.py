@@ -591,7 +591,7 @@ class InfoGainEnsemble(nn.Module):
         :return: ``(...)`` information gain.
         """
         x, lead = self._hidden(feat, action)
-        shape = (self.members, x.shape[1], self.target_dim)
+        shape = self.noise_shape(x.shape[1])
         if noise is None:  # one sample per member and dim
             draw = performance.randn if fused else torch.randn
             noise = draw(shape, dtype=x.dtype, device=x.device)

@@ -20,7 +20,7 @@ therefore consumes ``samples.action[:, t]`` as the *previous* action of step ``t
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -594,7 +594,7 @@ class RSSM(LatentStateModel):
 # ----------------------------------------------------------------------------------------------
 # world model
 # ----------------------------------------------------------------------------------------------
-class WorldModel(nn.Module):
+class WorldModel(CompiledMethods, nn.Module):
     """Encoder, RSSM, decoder, reward and continue heads (eq. 3-4; DESIGN section 3).
 
     :param observation_shapes: ``{key: shape}``, images ``(C, H, W)`` (uint8 data), vectors
@@ -646,13 +646,13 @@ class WorldModel(nn.Module):
         #: autocast dtype of the encoder and the image decoder in :meth:`loss` (``None``: float32);
         #: the policy sets it from its ``precision``
         self.conv_dtype: torch.dtype | None = None
-        self._compiled: dict[str, Callable[..., Any]] | None = None
 
     def use_compiled(self, flag: bool) -> None:
         """Run :meth:`loss`'s encoder and image decoder through ``torch.compile`` (or stop).
 
-        The compiled callables are kept outside the module tree, so ``state_dict`` keys and
-        saving are unchanged; acting keeps the eager encoder (other batch shapes).
+        The compiled callables are kept outside the module tree and out of pickles, as those of
+        :class:`~sb3_raif.common.networks.CompiledMethods`, so ``state_dict`` keys and saving are
+        unchanged; acting keeps the eager encoder (other batch shapes).
         """
         if flag and self._compiled is None:
             self._compiled = {
@@ -661,11 +661,6 @@ class WorldModel(nn.Module):
             }
         elif not flag:
             self._compiled = None
-
-    def __getstate__(self) -> dict[str, Any]:
-        state = dict(super().__getstate__())
-        state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
-        return state
 
     @property
     def feat_dim(self) -> int:
