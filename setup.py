@@ -27,7 +27,10 @@ setup(
     long_description=long_description,
     long_description_content_type="text/markdown",
     packages=find_packages(exclude=["tests", "tests.*", "benchmarks"]),
-    package_data={"sb3_raif": ["py.typed", "version.txt"]},
+    package_data={
+        "sb3_raif": ["py.typed", "version.txt", "data/*.json"],
+        "sb3_raif.zoo": ["hyperparams/*.yml"],
+    },
     python_requires=">=3.10",
     install_requires=[
         "stable-baselines3>=2.9.2",
@@ -42,8 +45,5 @@ setup(
         "tensorboard",
     ],
     extras_require=extras,
-    entry_points={
-        "gymnasium.envs": ["sb3_raif = sb3_raif.envs.registration:register_envs"],
-    },
     license="MIT",
 )

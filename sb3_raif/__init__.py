@@ -6,9 +6,9 @@ Importing the package registers its environments with gymnasium (``sb3_raif/...`
 import os
 
 from sb3_raif import envs  # (importing it registers the environments)
-from sb3_raif.raif import RAIF, CnnPolicy, MlpPolicy, MultiCamPolicy
+from sb3_raif.raif import RAIF, CnnPolicy, Dreamer, MlpPolicy, MultiCamPolicy
 
 with open(os.path.join(os.path.dirname(__file__), "version.txt")) as _file:
     __version__ = _file.read().strip()
 
-__all__ = ["RAIF", "CnnPolicy", "MlpPolicy", "MultiCamPolicy", "__version__", "envs"]
+__all__ = ["RAIF", "CnnPolicy", "Dreamer", "MlpPolicy", "MultiCamPolicy", "__version__", "envs"]

@@ -24,41 +24,16 @@ import numpy as np
 PIXEL_ID = "sb3_raif/PixelMountainCar-v0"
 STATE_ID = "sb3_raif/PixelMountainCar-State-v0"
 DATASET_ID = "sb3_raif/mountain-car-expert-v0"
-#: RAIF's default budget: about 25 minutes of training on 2 CPU cores with the tiny preset.
+#: RAIF's default budget (docs/speed.md and the README say how long it takes).
 DEFAULT_STEPS = 10_000
-MIN_EXPERT_SUCCESS = 0.5
 
 
-def _expert(out: Path, seed: int) -> str:
-    """The mountain-car expert to collect with: the PPO expert, trained when missing."""
-    from sb3_raif.experts import expert_dir, read_expert_info
-    from sb3_raif.experts.train import train_expert
+def _seed_data(steps: int, seed: int) -> str:
+    """The PPO expert (trained once, then reused) and its seed dataset (recorded once, then reused)."""
+    from sb3_raif.experts.seed_data import ensure_seed_data
 
-    folder = expert_dir(STATE_ID, "ppo")
-    info_file = folder / "expert.json"
-    if info_file.exists():
-        info = read_expert_info(folder)
-        print(f"[1/4] reusing the PPO expert in {folder} (success rate {info.get('success_rate')})")
-    else:
-        print(f"[1/4] training the PPO expert on {STATE_ID} (saved in {folder})")
-        info = train_expert(STATE_ID, "ppo", seed=seed, progress=True, verbose=0)
-        print(f"      success rate {info.get('success_rate')}")
-    if float(info.get("success_rate", 0.0)) < MIN_EXPERT_SUCCESS:
-        print("      the PPO expert solves too few episodes; collecting with the energy-pumping heuristic")
-        return "heuristic"
-    return str(folder)
-
-
-def _dataset(expert: str, steps: int, seed: int) -> str:
-    from sb3_raif.experts.collect import collect_dataset
-    from sb3_raif.experts.dataset import list_datasets
-
-    if DATASET_ID in list_datasets():
-        print(f"[2/4] reusing the seed dataset {DATASET_ID}")
-        return DATASET_ID
-    print(f"[2/4] recording {steps} expert steps from pixels into the Minari dataset {DATASET_ID}")
-    collect_dataset(PIXEL_ID, expert, steps, DATASET_ID, seed=seed, progress=True)
-    return DATASET_ID
+    print(f"[1-2/4] seed data {DATASET_ID}: the PPO expert on {STATE_ID}, {steps} steps of it from pixels")
+    return ensure_seed_data(PIXEL_ID, DATASET_ID, steps=steps, seed=seed)
 
 
 def _train(out: Path, dataset: str, steps: int, preset: str, seed: int):
@@ -102,7 +77,7 @@ def goal_image_strip(model, dataset: str, path: Path, frames: int = 10) -> Path:
     """Observations of a seed episode (top) and the agent's preferred images for them (bottom)."""
     import cv2
 
-    from sb3_raif.experts.dataset import load_episodes
+    from sb3_raif.common.datasets import load_episodes
 
     episode = load_episodes(dataset)[0]
     obs = episode["observations"]
@@ -135,8 +110,7 @@ def main(argv: list[str] | None = None) -> None:
     # Seed data lives next to the demo's other outputs unless the user keeps datasets elsewhere.
     os.environ.setdefault("MINARI_DATASETS_PATH", str((out / "datasets").resolve()))
     start = time.time()
-    expert = _expert(out, args.seed)
-    dataset = _dataset(expert, args.seed_steps, args.seed)
+    dataset = _seed_data(args.seed_steps, args.seed)
     model, csv_path = _train(out, dataset, args.steps, args.preset, args.seed)
     _report(out, csv_path)
     print(f"      goal images: {goal_image_strip(model, dataset, out / 'goal_images.png')}")

@@ -1,8 +1,14 @@
-"""The paper's table and learning curves from per-episode CSVs (``python -m sb3_raif.report``).
+"""The paper's table and learning curves (``python -m sb3_raif.report``).
 
-Reads the CSVs that :class:`~sb3_raif.common.metrics_callback.EpisodeMetricsCallback` writes (columns
-``episode, return, length, success, env_steps, env_index, wall_time``), one CSV per seed, grouped into
-runs (an algorithm on an env), and
+Given one rl-zoo3 log folder (``python -m sb3_raif.benchmark --out DIR`` or any rl-zoo3 ``-f``
+folder), it writes the paper-style report of :mod:`sb3_raif.zoo.report`: ``table.md`` in Table 2's
+layout beside the paper's numbers, ``summary.json`` and ``curves_<env>.png``::
+
+    python -m sb3_raif.report results/mc --out docs/results
+
+Otherwise it reads the CSVs that :class:`~sb3_raif.common.metrics_callback.EpisodeMetricsCallback`
+writes (columns ``episode, return, length, success, env_steps, env_index, wall_time``), one CSV per
+seed, grouped into runs (an algorithm on an env), and
 
 * prints the table of section 4 / Table 2: ACR, R-S and SR over the last ``window`` (100) episodes of
   each seed, as mean +- std over the seeds (population std; 0 for one seed), and writes it to
@@ -40,18 +46,12 @@ import numpy as np
 
 from sb3_raif.common.metrics import average_cumulative_reward, relative_stability, success_rate
 from sb3_raif.common.metrics_callback import default_offset, read_episodes_csv
+from sb3_raif.envs.suites import SUITES
 
 __all__ = ["collect_runs", "learning_curve", "main", "plot_learning_curves", "seed_metrics", "summarize"]
 
 _SEED_SUFFIX = re.compile(r"[_-](seed|s|run)?[_-]?\d+$", re.IGNORECASE)  # not "-v0"
 _SEED_NAME = re.compile(r"^(seed|s|run)?[_-]?\d+$", re.IGNORECASE)
-_SUITE_HINTS = {
-    "mountaincar": "sb3_raif/PixelMountainCar-v0",
-    "mountain_car": "sb3_raif/PixelMountainCar-v0",
-    "mountain-car": "sb3_raif/PixelMountainCar-v0",
-    "metaworld": "sb3_raif/MetaWorld-reach-v0",
-    "robosuite": "sb3_raif/Robosuite-Door-v0",
-}
 
 
 def _is_episode_csv(path: Path) -> bool:
@@ -114,9 +114,10 @@ def _offset_for(csv: Path, offset: float | None) -> float:
         if default_offset(data.get("env_id")) is not None:
             return float(default_offset(data["env_id"]))
     text = str(csv.resolve()).lower()
-    for hint, env_id in _SUITE_HINTS.items():
-        if hint in text:
-            return float(default_offset(env_id))
+    for suite in SUITES.values():
+        hints = {suite.key, suite.key.replace("_", ""), suite.key.replace("_", "-")}
+        if suite.rs_offset is not None and any(hint in text for hint in hints):
+            return suite.rs_offset
     raise ValueError(
         f"cannot tell the relative-stability offset of {csv}: no {meta.name} with an offset, no suite name "
         f"in its path; pass --offset"
@@ -222,6 +223,11 @@ def plot_learning_curves(
     return path
 
 
+def _is_zoo_folder(path: Path) -> bool:
+    """An rl-zoo3 log folder: ``<algo>/<env>_<n>/`` folders with Monitor CSVs."""
+    return path.is_dir() and any(path.glob("*/*_*/*monitor.csv"))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sb3_raif.report", description=__doc__.split("\n")[0])
     parser.add_argument("inputs", nargs="+", help="run directories or episode CSVs (NAME=PATH names a group)")
@@ -235,6 +241,13 @@ def main(argv: list[str] | None = None) -> int:
         "--offset", type=float, default=None, help="R-S reward offset per step (default: from the run)"
     )
     args = parser.parse_args(argv)
+    if len(args.inputs) == 1 and _is_zoo_folder(Path(args.inputs[0])):
+        from sb3_raif.zoo.report import write_report
+
+        write_report(args.inputs[0], args.out, args.window)
+        print((Path(args.out) / "table.md").read_text())
+        print(f"wrote {args.out}/table.md, summary.json and curves_*.png")
+        return 0
     try:
         groups = collect_runs(args.inputs, args.label)
         rows = summarize(groups, args.window, args.offset)

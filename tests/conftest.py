@@ -2,3 +2,23 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+
+class Pumping(gym.ActionWrapper):
+    """Replaces the agent's action by the energy-pumping controller: every episode succeeds."""
+
+    def action(self, action):
+        velocity = self.env.unwrapped.state[1]
+        return np.array([1.0 if velocity >= 0 else -1.0], np.float32)
+
+
+@pytest.fixture
+def pumping_env():
+    """A factory of pixel mountain car envs that every episode solves (the expert acts)."""
+    import sb3_raif  # noqa: F401
+
+    return lambda: Pumping(gym.make("sb3_raif/PixelMountainCar-v0"))

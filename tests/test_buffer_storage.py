@@ -97,8 +97,8 @@ def assert_contents_equal(a: SequenceReplayBuffer, b: SequenceReplayBuffer) -> N
 
 
 def seeded_sample(buf: SequenceReplayBuffer, seed: int, batch_size: int, seq_len: int) -> Any:
-    # The buffer draws from numpy's global generator (which SB3's set_random_seed seeds).
-    np.random.seed(seed)  # noqa: NPY002
+    # The buffer samples with its own generator (pickled with it).
+    buf._rng = np.random.default_rng(seed)
     return buf.sample(batch_size, seq_len)
 
 

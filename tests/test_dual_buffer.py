@@ -5,9 +5,8 @@ import pytest
 from gymnasium import spaces
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
-from sb3_raif.common.callbacks import label_episode
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
-from sb3_raif.raif.self_revision import preference_rates
+from sb3_raif.raif.self_revision import label_episode, preference_rates
 
 OBS = spaces.Box(0, 255, (3, 8, 8), np.uint8)
 ACT = spaces.Box(-1, 1, (2,), np.float32)
@@ -53,6 +52,31 @@ def test_label_episode_matches_algorithm_1_and_extends_to_the_final_row():
     rho_f = buffer.get_extra(0, failed, "rho")
     np.testing.assert_allclose(rho_f[:-1], preference_rates(np.zeros(4, bool), np.zeros(4, bool))[0])
     assert rho_f[-1] == -1.0 and (rho_f[1:] < 0).all()
+
+
+def test_stored_labels_of_a_failed_and_a_successful_episode_value_by_value():
+    """Algorithm 1 over the stored rows o_0 .. o_T (alpha 0.4, beta 0.3): a failed episode's final
+    observation gets -1, o_{T-1} gets -beta, o_t gets -beta ** (T - t); o_0 is neutral."""
+    buffer = make_buffer()
+    failed = run_episode(buffer, 4)  # rows o_0 .. o_4
+    assert not label_episode(buffer, 0, failed)
+    np.testing.assert_allclose(
+        buffer.get_extra(0, failed, "rho"), [0.0, -0.027, -0.09, -0.3, -1.0], rtol=0, atol=1e-7
+    )
+    np.testing.assert_array_equal(buffer.get_extra(0, failed, "refresh_weight"), [0.0] * 5)
+    # Success reached by the last step: o_5 is the goal (1), each earlier state alpha times less;
+    # the refresh weight of a_t is the rate of the state it reached, and o_5 takes no action.
+    success = run_episode(buffer, 5, success_steps=(4,))  # rows o_0 .. o_5
+    assert label_episode(buffer, 0, success)
+    np.testing.assert_allclose(
+        buffer.get_extra(0, success, "rho"), [0.0, 0.0256, 0.064, 0.16, 0.4, 1.0], rtol=0, atol=1e-7
+    )
+    np.testing.assert_allclose(
+        buffer.get_extra(0, success, "refresh_weight"),
+        [0.0256, 0.064, 0.16, 0.4, 1.0, 0.0],
+        rtol=0,
+        atol=1e-7,
+    )
 
 
 def test_positive_copies_keep_labels_and_alternation_is_half_once_filled():

@@ -148,7 +148,7 @@ def test_cli_reports_errors_with_exit_code_2():
 
 @pytest.mark.timeout(60)
 def test_collection_round_trip(datasets_path, capsys):
-    from sb3_raif.experts.dataset import load_episodes
+    from sb3_raif.common.datasets import load_episodes
 
     args = [
         "collect",
@@ -211,8 +211,8 @@ def test_collection_round_trip(datasets_path, capsys):
 
 
 def test_mismatched_dataset_fails_clearly(datasets_path):
+    from sb3_raif.common.datasets import check_spaces, load_episodes
     from sb3_raif.experts.collect import collect_dataset
-    from sb3_raif.experts.dataset import check_spaces, load_episodes
 
     collect_dataset(MC, "heuristic", 5, "test/tiny-v0")
     image = spaces.Box(0, 255, (64, 64, 3), np.uint8)

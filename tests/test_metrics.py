@@ -5,15 +5,10 @@ import math
 import pytest
 
 from sb3_raif.common.metrics import (
-    DEFAULT_OFFSETS,
     average_cumulative_reward,
     relative_stability,
     success_rate,
 )
-
-
-def test_default_offsets():
-    assert DEFAULT_OFFSETS == {"mountain_car": 1.1, "metaworld": 3.1, "robosuite": 1.0}
 
 
 def test_acr():

@@ -13,7 +13,6 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 import sb3_raif  # noqa: F401
 from sb3_raif.common.metrics import (
-    DEFAULT_OFFSETS,
     average_cumulative_reward,
     relative_stability,
     success_rate,
@@ -23,8 +22,8 @@ from sb3_raif.common.metrics_callback import (
     EpisodeMetricsCallback,
     default_offset,
     read_episodes_csv,
-    suite_of,
 )
+from sb3_raif.envs.suites import SUITES
 
 MC_STATE = "sb3_raif/PixelMountainCar-State-v0"
 KEYS = ("rollout/acr", "rollout/success_rate", "rollout/relative_stability")
@@ -35,15 +34,12 @@ def _progress(folder):
         return list(csv.DictReader(f))
 
 
-def test_suites_and_default_offsets():
-    assert suite_of("sb3_raif/PixelMountainCar-v0") == suite_of(MC_STATE) == "mountain_car"
-    assert suite_of("sb3_raif/MetaWorld-push-State-v0") == "metaworld"
-    assert suite_of("sb3_raif/Robosuite-Door-v0") == "robosuite"
-    assert (
-        suite_of("sb3_raif/Fetch-Reach-v0") == "fetch" and default_offset("sb3_raif/Fetch-Reach-v0") is None
-    )
-    assert suite_of("Pendulum-v1") is None
-    assert default_offset(MC_STATE) == DEFAULT_OFFSETS["mountain_car"]
+def test_default_offsets_come_from_the_suite():
+    assert default_offset("sb3_raif/PixelMountainCar-v0") == default_offset(MC_STATE) == 1.1
+    assert default_offset("sb3_raif/MetaWorld-push-State-v0") == 3.1
+    assert default_offset("sb3_raif/Robosuite-Door-v0") == 1.0
+    assert default_offset("sb3_raif/Fetch-Reach-v0") is None
+    assert default_offset("Pendulum-v1") is None
 
 
 def test_ppo_writes_csv_and_logs_the_three_keys(tmp_path):
@@ -78,7 +74,7 @@ def test_ppo_writes_csv_and_logs_the_three_keys(tmp_path):
 
     # The logged values are sb3_raif.common.metrics over the CSV's last episodes.
     last = _progress(tmp_path / "log")[-1]
-    offset = DEFAULT_OFFSETS["mountain_car"]
+    offset = SUITES["mountain_car"].rs_offset
     assert float(last["rollout/acr"]) == pytest.approx(average_cumulative_reward(data["return"], 4))
     assert float(last["rollout/success_rate"]) == pytest.approx(success_rate(data["success"], 4))
     assert float(last["rollout/relative_stability"]) == pytest.approx(

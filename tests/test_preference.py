@@ -129,8 +129,8 @@ def _recompute(crspp, embed, is_first, wm_post, rho, seed):
     wm_feat = world_model_feat(wm_post)
     cos = torch.nn.functional.cosine_similarity(crspp.get_feat(post), wm_feat, dim=-1)
     contrast = -PRESET.contrast_scale * (rho * cos).mean()
-    pos = rho > 0
-    kl = per_step[pos].mean() if pos.any() else torch.zeros(())
+    # eq. 5: the KL kept on rho > 0 steps, averaged over all B x T steps
+    kl = (per_step * (rho > 0)).mean()
     return kl, contrast
 
 
@@ -138,7 +138,7 @@ def world_model_feat(wm_post):
     return torch.cat([wm_post["deter"], wm_post["stoch"].flatten(-2)], dim=-1)
 
 
-def test_kl_only_on_positive_steps_normalised_by_their_count(world_model):
+def test_kl_only_on_positive_steps_averaged_over_the_batch(world_model):
     crspp = make_crspp(world_model)
     embed, is_first, wm_post = make_batch(world_model)
     gen = torch.Generator().manual_seed(5)
@@ -153,7 +153,7 @@ def test_kl_only_on_positive_steps_normalised_by_their_count(world_model):
     assert math.isnan(metrics["crspp/similarity_pos"])
     assert not math.isnan(metrics["crspp/similarity_neg"])
     assert metrics["crspp/positive_fraction"] == 0.0
-    # positive steps: KL = mean of the balanced KL over those steps only (>= free-bits floor)
+    # positive steps: KL = their balanced KL (>= free-bits floor) summed, over B x T
     rho[2, 1] = 0.7
     rho[3, 5] = 0.2
     rho[3, 6] = 1.0
@@ -162,7 +162,7 @@ def test_kl_only_on_positive_steps_normalised_by_their_count(world_model):
     kl, contrast = _recompute(crspp, embed, is_first, wm_post, rho, 12)
     assert torch.allclose(loss, kl + contrast, atol=1e-6)
     floor = PRESET.free_bits * (PRESET.kl_dyn + PRESET.kl_rep)
-    assert float((loss - contrast).detach()) >= floor - 1e-6
+    assert float((loss - contrast).detach()) >= 3 * floor / (B * T) - 1e-6
     assert metrics["crspp/kl"] == pytest.approx(float(kl), abs=1e-6)
     assert metrics["crspp/contrast"] == pytest.approx(float(contrast), abs=1e-6)
     assert metrics["crspp/loss"] == pytest.approx(float(loss.detach()), abs=1e-6)

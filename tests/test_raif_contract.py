@@ -14,7 +14,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
-from sb3_raif.common.callbacks import ImaginationCallback
+from sb3_raif.raif.callbacks import ImaginationCallback
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 FAST = dict(preset="debug", learning_starts=64, train_ratio=32, buffer_size=5_000)

@@ -64,7 +64,9 @@ def test_successful_episodes_reach_the_positive_buffer_and_are_sampled():
 def test_failed_episodes_stay_out_of_the_positive_buffer():
     model = learn(250)  # random actions: mountain car is not solved by chance in 100 steps
     assert model.replay_buffer.positive.size() == 0
-    assert model.replay_buffer.extras["rho"].min() == -1.0
+    rho = model.replay_buffer.extras["rho"]
+    assert rho.min() == -1.0, "a failed episode's final observation"
+    assert rho.max() == 0.0 and np.isclose(rho, -0.3).any(), "o_{T-1} gets -beta"
     keys = logged(model)
     assert "crspp/similarity_neg" in keys, "failed episodes give negative steps"
     assert "crspp/similarity_pos" not in keys, "no positive step: not measured (nan is not logged)"
@@ -87,7 +89,7 @@ def test_each_switch_removes_its_term(switch, absent, attribute):
     if attribute is not None:
         assert getattr(model.policy, attribute) is None, "the part is not even built"
     if switch == "use_positive_buffer":
-        assert model.replay_buffer.positive.size() == 0
+        assert not hasattr(model.replay_buffer, "positive"), "M+ is not even built"
 
 
 def test_dreamer_baseline_has_no_r_aif_parts():
@@ -144,8 +146,9 @@ def test_self_revision_labels_episodes_of_every_env():
 
 
 def test_preset_fields_through_policy_kwargs():
-    model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deter=48, imagination_horizon=2), **FAST)
+    model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deter=48), imagination_horizon=2, **FAST)
     assert model.policy.preset.deter == 48 and model.imagination_horizon == 2
+    assert model.policy.preset.imagination_horizon == 2
     assert model.policy.world_model.rssm.deter_size == 48
     with pytest.raises(ValueError, match="deter"):
         RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deterr=48), **FAST)

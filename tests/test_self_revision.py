@@ -2,8 +2,9 @@
 
 Every expected array below was worked out by hand from the recursion
 ``m+[t] = max(0.4 * m+[t+1], d[t])`` (start ``m+[T] = p[T-1] * k``, cut below 1e-3),
-``refresh = clip(p * k + m+, 0, 1)``, ``neg[t] = -0.3 ** (T-1-t)`` in failed episodes,
-``rho = [0, clip(refresh[:-1] + neg[1:], -1, 1)]``.
+``refresh = clip(p * k + m+, 0, 1)``, ``neg[t] = -0.3 ** (T-t)`` in failed episodes (Algorithm 1's
+carry starts at -1 on the final observation o_T, which ``label_episode`` stores, so o_{T-1} gets
+-0.3), ``rho = [0, clip(refresh[:-1] + neg[1:], -1, 1)]``.
 """
 
 import numpy as np
@@ -65,21 +66,22 @@ def test_success_held_until_the_end():
 
 
 def test_failure_decays_negatively_from_the_end():
-    # neg = [-.3^4, -.3^3, -.3^2, -.3, -1] = [-.0081, -.027, -.09, -.3, -1]; rho[0] is neutral
+    # neg = [-.3^5, -.3^4, -.3^3, -.3^2, -.3] = [-.00243, -.0081, -.027, -.09, -.3] (o_5 gets -1);
+    # rho[0] is neutral
     check(
         [F] * 5,
         [F] * 5,
-        rho_expected=[0.0, -0.027, -0.09, -0.3, -1.0],
+        rho_expected=[0.0, -0.0081, -0.027, -0.09, -0.3],
         refresh_expected=[0.0] * 5,
     )
 
 
 def test_long_failure_negative_part_is_not_eps_cut():
-    # neg[t] = -.3^(7-t); the eps cut applies to the positive carry only
+    # neg[t] = -.3^(8-t); the eps cut applies to the positive carry only
     check(
         [F] * 8,
         [F] * 8,
-        rho_expected=[0.0, -0.000729, -0.00243, -0.0081, -0.027, -0.09, -0.3, -1.0],
+        rho_expected=[0.0, -0.0002187, -0.000729, -0.00243, -0.0081, -0.027, -0.09, -0.3],
         refresh_expected=[0.0] * 8,
     )
 
@@ -120,13 +122,13 @@ def test_expert_episode_with_failure_gets_negative_rates():
     check(
         [T_] * 5,
         [F] * 5,
-        rho_expected=[0.0, -0.027, -0.09, -0.3, -1.0],
+        rho_expected=[0.0, -0.0081, -0.027, -0.09, -0.3],
         refresh_expected=[0.0] * 5,
     )
     check(
         [T_, F, T_, F, T_],
         [F] * 5,
-        rho_expected=[0.0, -0.027, -0.09, -0.3, -1.0],
+        rho_expected=[0.0, -0.0081, -0.027, -0.09, -0.3],
         refresh_expected=[0.0] * 5,
     )
 
@@ -162,7 +164,7 @@ def test_eps_cuts_the_tail():
 
 def test_custom_alpha_beta():
     check([F] * 3, [F, F, T_], rho_expected=[0.0, 0.25, 0.5], refresh_expected=[0.25, 0.5, 1.0], alpha=0.5)
-    check([F] * 3, [F, F, F], rho_expected=[0.0, -0.5, -1.0], refresh_expected=[0.0] * 3, beta=0.5)
+    check([F] * 3, [F, F, F], rho_expected=[0.0, -0.25, -0.5], refresh_expected=[0.0] * 3, beta=0.5)
 
 
 def test_empty_episode():
@@ -175,7 +177,7 @@ def test_empty_episode():
     ("expert", "success", "rho", "refresh"),
     [
         ([F], [T_], [0.0], [1.0]),
-        ([F], [F], [0.0], [0.0]),  # neg[0] = -1, but the first state is neutral
+        ([F], [F], [0.0], [0.0]),  # neg[0] = -0.3, but the first state is neutral
         ([T_], [F], [0.0], [0.0]),
         ([T_], [T_], [0.0], [1.0]),
     ],
@@ -228,7 +230,8 @@ def test_invariants(steps):
         assert np.all(refresh[expert] == 1.0)
     else:
         assert np.all(refresh == 0.0)
-        assert np.all(rho[1:] < 0) and (len(steps) == 1 or rho[-1] == -1.0)
+        # o_{T-1} gets -beta (o_T's -1 is written by label_episode)
+        assert np.all(rho[1:] < 0) and (len(steps) == 1 or np.isclose(rho[-1], -0.3))
 
 
 def test_module_does_not_import_torch():
@@ -249,4 +252,4 @@ def test_module_does_not_import_torch():
         for node in ast.walk(tree)
         if isinstance(node, ast.ImportFrom) and node.module
     }
-    assert "torch" not in imported and imported <= {"__future__", "numpy"}
+    assert "torch" not in imported and imported <= {"__future__", "numpy", "typing"}

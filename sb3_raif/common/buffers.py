@@ -277,6 +277,54 @@ def _file_suffix(dtype: Any) -> str:
     return "bool" if dt.kind == "b" else f"{dt.kind}{dt.itemsize * 8}"
 
 
+def _check_arguments(
+    buffer_size: int,
+    observation_space: spaces.Space,
+    n_envs: int,
+    optimize_memory_usage: bool,
+    storage: str,
+    storage_path: str | os.PathLike | None,
+) -> None:
+    """The argument checks of :class:`SequenceReplayBuffer`, each a ``ValueError`` saying what fits."""
+    if optimize_memory_usage:
+        raise ValueError(
+            "SequenceReplayBuffer does not support optimize_memory_usage=True: its rows already store "
+            "each observation once (there is no separate next_obs array to drop)."
+        )
+    if n_envs < 1:
+        raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+    if buffer_size < 1:
+        raise ValueError(f"buffer_size must be >= 1, got {buffer_size}")
+    if isinstance(observation_space, spaces.Dict):
+        for key, sub in observation_space.spaces.items():
+            if isinstance(sub, (spaces.Dict, spaces.Tuple)):
+                raise ValueError(f"Nested observation spaces are not supported (key {key!r})")
+    if storage not in STORAGE_MODES:
+        raise ValueError(f"storage must be one of {STORAGE_MODES}, got {storage!r}")
+    if storage_path is not None and storage != "disk":
+        raise ValueError(
+            f"storage_path is only used with storage='disk', got storage={storage!r}; pass "
+            "storage='disk' to keep the buffer in files there"
+        )
+
+
+def _extra_defaults(extra_keys: Sequence[str] | Mapping[str, float]) -> dict[str, float]:
+    """``{name: fill value}`` of the extra per-row fields (names, or a mapping name -> fill value)."""
+    if isinstance(extra_keys, Mapping):
+        defaults = {str(k): float(v) for k, v in extra_keys.items()}
+    else:
+        if isinstance(extra_keys, str):
+            # A bare string would otherwise be split into one key per character.
+            extra_keys = (extra_keys,)
+        defaults = {str(k): 0.0 for k in extra_keys}
+        if len(defaults) != len(extra_keys):
+            raise ValueError(f"Duplicate names in extra_keys: {tuple(extra_keys)}")
+    for key in defaults:
+        if key in RESERVED_KEYS or key == _SINGLE:
+            raise ValueError(f"Extra key {key!r} collides with a reserved row field {RESERVED_KEYS}")
+    return defaults
+
+
 class SequenceSamples(NamedTuple):
     """A ``B x T`` batch of windows of consecutive rows, as torch tensors on the buffer's device.
 
@@ -366,45 +414,14 @@ class SequenceReplayBuffer(BaseBuffer):
         storage_path: str | os.PathLike | None = None,
         report_memory: bool = True,
     ):
-        if optimize_memory_usage:
-            raise ValueError(
-                "SequenceReplayBuffer does not support optimize_memory_usage=True: its rows already store "
-                "each observation once (there is no separate next_obs array to drop)."
-            )
-        if n_envs < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
-        if buffer_size < 1:
-            raise ValueError(f"buffer_size must be >= 1, got {buffer_size}")
-        if isinstance(observation_space, spaces.Dict):
-            for key, sub in observation_space.spaces.items():
-                if isinstance(sub, (spaces.Dict, spaces.Tuple)):
-                    raise ValueError(f"Nested observation spaces are not supported (key {key!r})")
-        if storage not in STORAGE_MODES:
-            raise ValueError(f"storage must be one of {STORAGE_MODES}, got {storage!r}")
-        if storage_path is not None and storage != "disk":
-            raise ValueError(
-                f"storage_path is only used with storage='disk', got storage={storage!r}; pass "
-                "storage='disk' to keep the buffer in files there"
-            )
+        _check_arguments(buffer_size, observation_space, n_envs, optimize_memory_usage, storage, storage_path)
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
 
         # Rows per env, as SB3's ReplayBuffer does.
         self.buffer_size = max(buffer_size // n_envs, 1)
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
-
-        if isinstance(extra_keys, Mapping):
-            self.extra_defaults = {str(k): float(v) for k, v in extra_keys.items()}
-        else:
-            if isinstance(extra_keys, str):
-                # A bare string would otherwise be split into one key per character.
-                extra_keys = (extra_keys,)
-            self.extra_defaults = {str(k): 0.0 for k in extra_keys}
-            if len(self.extra_defaults) != len(extra_keys):
-                raise ValueError(f"Duplicate names in extra_keys: {tuple(extra_keys)}")
-        for key in self.extra_defaults:
-            if key in RESERVED_KEYS or key == _SINGLE:
-                raise ValueError(f"Extra key {key!r} collides with a reserved row field {RESERVED_KEYS}")
+        self.extra_defaults = _extra_defaults(extra_keys)
         self.extra_keys: tuple[str, ...] = tuple(self.extra_defaults)
         if isinstance(info_keys, str):
             info_keys = (info_keys,)
@@ -594,6 +611,8 @@ class SequenceReplayBuffer(BaseBuffer):
         state.setdefault("_owned_dir", None)
         state.setdefault("_restore_parent", None)
         state.setdefault("_storage_files", [])
+        if "_rng" not in state:  # pickles from before the buffer had its own generator
+            state["_rng"] = np.random.default_rng(np.random.randint(0, 2**63 - 1, dtype=np.int64))  # noqa: NPY002
         owned = state["_owned_dir"]
         if isinstance(owned, _RestoreDir):
             # copy.copy hands the state over without pickling it: share the original files.
@@ -634,6 +653,10 @@ class SequenceReplayBuffer(BaseBuffer):
         # Absolute number of rows ever written per env; ring index of a row = its counter % capacity.
         # Working with these monotonic counters avoids all wrap-around special cases.
         self._rows_written = np.zeros(n, dtype=np.int64)
+        # The sampler's own generator, drawn from numpy's global one (which SB3's set_random_seed
+        # seeds before it builds the buffer): it is pickled with the buffer, so a resumed run
+        # continues the same sequence of batches.
+        self._rng = np.random.default_rng(np.random.randint(0, 2**63 - 1, dtype=np.int64))  # noqa: NPY002
         # Whether env i is inside an episode (False: its next add() starts one with an is_first row).
         self._in_episode = np.zeros(n, dtype=bool)
         # Counter of the first row of the current (or most recent) episode of each env.
@@ -1077,7 +1100,8 @@ class SequenceReplayBuffer(BaseBuffer):
     def sample_indices(self, batch_size: int, seq_len: int) -> tuple[np.ndarray, np.ndarray]:
         """Draw windows uniformly over all valid (env, start) pairs.
 
-        Uses numpy's global generator, which SB3's ``set_random_seed`` seeds.
+        Uses the buffer's own generator (seeded from numpy's global one when the buffer was built,
+        saved with the buffer).
 
         :param batch_size: number of windows ``B``
         :param seq_len: window length ``T``
@@ -1094,8 +1118,7 @@ class SequenceReplayBuffer(BaseBuffer):
             )
         # Uniform over the union of all envs' windows: draw a global window number, then map it to
         # (env, offset) through the cumulative counts.
-        # The legacy global generator on purpose: SB3's set_random_seed seeds it, as for its buffers.
-        window = np.random.randint(0, total, size=batch_size)  # noqa: NPY002
+        window = self._rng.integers(0, total, size=batch_size)
         cum = np.cumsum(counts)
         env_inds = np.searchsorted(cum, window, side="right")
         offset = window - (cum[env_inds] - counts[env_inds])

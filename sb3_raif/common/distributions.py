@@ -8,8 +8,9 @@ the paper) and behaviour learning (eq. 6-10) are built:
   reward head and the critic.
 * :class:`OneHotDist`: the discrete latent (``stoch`` categoricals of ``classes`` each) with 1 %
   uniform mixing and straight-through gradients, and :func:`kl_categorical` for KL balancing.
-* :class:`BoundedTanhNormal`: the continuous actor ``pi(a|s)``, a tanh-squashed Gaussian whose std
-  is bounded to ``[min_std, max_std]``.
+* :class:`BoundedNormal`: the continuous actor ``pi(a|s)`` of the paper's authors and DreamerV3,
+  ``Normal(tanh(mean), std)`` with the std bounded to ``[min_std, max_std]`` (the default), and
+  :class:`BoundedTanhNormal`, a tanh-squashed Gaussian with the same std bound (an option).
 
 All functions are batched over arbitrary leading dimensions.
 """
@@ -22,6 +23,7 @@ import torch
 import torch.nn.functional as F
 
 __all__ = [
+    "BoundedNormal",
     "BoundedTanhNormal",
     "OneHotDist",
     "TwoHotDist",
@@ -278,7 +280,7 @@ class OneHotDist:
 def kl_categorical(p_logits: torch.Tensor, q_logits: torch.Tensor, unimix: float = 0.01) -> torch.Tensor:
     """``KL(p || q)`` between two unimix'd factorised categoricals, summed over ``stoch``.
 
-    Used for KL balancing (DreamerV3; DESIGN: dyn 0.5 with sg(posterior), rep 0.1 with sg(prior))
+    Used for KL balancing (DreamerV3, appendix B: dyn 0.5 with sg(posterior), rep 0.1 with sg(prior))
     and for the CRSPP KL term (eq. 5). Stop-gradients are applied by the caller, e.g.
     ``kl_categorical(post.detach(), prior)`` for the dynamics term.
 
@@ -293,10 +295,79 @@ def kl_categorical(p_logits: torch.Tensor, q_logits: torch.Tensor, unimix: float
 
 
 # ----------------------------------------------------------------------------------------------
-# bounded tanh-normal actor
+# continuous actors
 # ----------------------------------------------------------------------------------------------
 _ATANH_LIMIT = 1.0 - 1e-6
 _LOG_SQRT_2PI = 0.5 * math.log(2.0 * math.pi)
+
+
+def _bounded_std(raw_std: torch.Tensor, min_std: float, max_std: float) -> torch.Tensor:
+    """DreamerV3's bounded std ``(max - min) * sigmoid(raw + 2) + min`` (``+2`` starts it near max)."""
+    if not 0.0 < min_std <= max_std:
+        raise ValueError(f"need 0 < min_std <= max_std, got {min_std}, {max_std}")
+    return (max_std - min_std) * torch.sigmoid(raw_std + 2.0) + min_std
+
+
+class BoundedNormal:
+    """``Normal(tanh(mean), std)``, std in ``[min_std, max_std]``: the actor of the paper's authors.
+
+    The authors' code (and DreamerV3) squash only the *mean* into the action bounds; samples are
+    plain Gaussian, may leave ``[-1, 1]`` and are clipped where they meet the env (the world model's
+    RSSM scales its action input by ``sg(1 / max(1, |a|))``). The log-density of an action on a
+    bound is therefore an ordinary Gaussian value: expert actions at ``+-1`` in the actor-refresh
+    term (eq. 10) get gradients of the same size as interior actions at the same distance from
+    the mean (a tanh-squashed normal scores them through ``atanh(1 - 1e-6)``). The entropy is the
+    Gaussian's, exact. The last dimension is the action dimension; log-probabilities and
+    entropies are summed over it.
+
+    :param mean: ``(..., A)`` unbounded network output; the mean is ``tanh(mean)``.
+    :param raw_std: ``(..., A)`` unbounded network output mapped to the std.
+    :param min_std: lower std bound (0.1).
+    :param max_std: upper std bound (1.0).
+    """
+
+    def __init__(
+        self, mean: torch.Tensor, raw_std: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0
+    ) -> None:
+        if mean.shape != raw_std.shape:
+            raise ValueError(f"mean {tuple(mean.shape)} and raw_std {tuple(raw_std.shape)} differ")
+        self.mean = torch.tanh(mean)
+        self.std = _bounded_std(raw_std, min_std, max_std)
+
+    @classmethod
+    def from_output(cls, output: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0) -> BoundedNormal:
+        """Build from one network output ``(..., 2A)`` split into ``(mean, raw_std)`` halves."""
+        mean, raw_std = output.chunk(2, dim=-1)
+        return cls(mean, raw_std, min_std, max_std)
+
+    def rsample(self) -> torch.Tensor:
+        """Reparameterised action ``tanh(mean) + std * eps`` ``(..., A)`` (not clipped)."""
+        return self.mean + self.std * torch.randn_like(self.mean)
+
+    def sample(self) -> torch.Tensor:
+        """Action without gradient ``(..., A)`` (not clipped)."""
+        with torch.no_grad():
+            return self.rsample()
+
+    def sample_and_log_prob(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Reparameterised action and its log-density ``((..., A), (...))``."""
+        noise = torch.randn_like(self.mean)
+        action = self.mean + self.std * noise
+        log_prob = (-0.5 * noise.square() - torch.log(self.std) - _LOG_SQRT_2PI).sum(-1)
+        return action, log_prob
+
+    def log_prob(self, action: torch.Tensor) -> torch.Tensor:
+        """Gaussian log-density of ``action`` ``(..., A)``, summed over A (finite everywhere)."""
+        z = (action - self.mean) / self.std
+        return (-0.5 * z.square() - torch.log(self.std) - _LOG_SQRT_2PI).sum(-1)
+
+    def mode(self) -> torch.Tensor:
+        """Deterministic action ``tanh(mean)`` ``(..., A)``."""
+        return self.mean
+
+    def entropy(self) -> torch.Tensor:
+        """Gaussian entropy ``sum_i (0.5 * log(2 pi e) + log std_i)`` ``(...)`` (eq. 10's ``H[pi]``)."""
+        return (0.5 + _LOG_SQRT_2PI + torch.log(self.std)).sum(-1)
 
 
 def _log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
@@ -305,7 +376,11 @@ def _log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
 
 
 class BoundedTanhNormal:
-    """Tanh-squashed diagonal Gaussian with a bounded std: the R-AIF actor ``pi_psi(a|s)``.
+    """Tanh-squashed diagonal Gaussian with a bounded std (``preset.actor_dist="tanh_normal"``).
+
+    The paper's text describes the action as "tanh-normalized sampled from the Gaussian"; the
+    authors' code uses :class:`BoundedNormal` instead, which is the default. Samples here always lie
+    inside the bounds, but actions on a bound are scored through ``atanh(1 - 1e-6)``.
 
     ``std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std`` (DreamerV3's bounded normal; the
     ``+2`` starts the std near ``max_std``). Actions are ``a = tanh(u)``, ``u ~ N(mean, std)``,
@@ -322,12 +397,10 @@ class BoundedTanhNormal:
     def __init__(
         self, mean: torch.Tensor, raw_std: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0
     ) -> None:
-        if not 0.0 < min_std <= max_std:
-            raise ValueError(f"need 0 < min_std <= max_std, got {min_std}, {max_std}")
         if mean.shape != raw_std.shape:
             raise ValueError(f"mean {tuple(mean.shape)} and raw_std {tuple(raw_std.shape)} differ")
         self.mean = mean
-        self.std = (max_std - min_std) * torch.sigmoid(raw_std + 2.0) + min_std
+        self.std = _bounded_std(raw_std, min_std, max_std)
 
     @classmethod
     def from_output(

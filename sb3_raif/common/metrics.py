@@ -10,12 +10,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["DEFAULT_OFFSETS", "average_cumulative_reward", "relative_stability", "success_rate"]
-
-#: Per-step reward offsets of relative stability, from the authors' code (ref): they shift the
-#: sparse per-step rewards (mountain car -1/0, Meta-World ``success - 1``, robosuite 0/1) so that
-#: ``C_e`` is positive for good episodes. ``lengths`` must count the same steps the offset is per.
-DEFAULT_OFFSETS: dict[str, float] = {"mountain_car": 1.1, "metaworld": 3.1, "robosuite": 1.0}
+__all__ = ["average_cumulative_reward", "relative_stability", "success_rate"]
 
 
 def _check_window(window: int) -> None:
@@ -66,7 +61,9 @@ def relative_stability(
 
     :param returns: episode returns, oldest first.
     :param lengths: episode lengths (in the steps ``offset`` is per), same order.
-    :param offset: per-step reward offset (see :data:`DEFAULT_OFFSETS`).
+    :param offset: per-step reward offset; the authors' code shifts the sparse per-step rewards so
+        that ``C_e`` is positive for good episodes (per suite: ``sb3_raif.envs.suites``, ``rs_offset``).
+        ``lengths`` must count the same steps the offset is per.
     :param window: moving-average window and number of averaged entries.
     :return: R-S, or ``nan`` with no episodes.
     """

@@ -28,45 +28,24 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
+from sb3_raif.common.atomic import atomic_write_text
 from sb3_raif.common.metrics import (
-    DEFAULT_OFFSETS,
     average_cumulative_reward,
     relative_stability,
     success_rate,
 )
+from sb3_raif.envs.suites import SUITES, suite_of
 
-__all__ = ["CSV_COLUMNS", "EpisodeMetricsCallback", "default_offset", "read_episodes_csv", "suite_of"]
+__all__ = ["CSV_COLUMNS", "EpisodeMetricsCallback", "default_offset", "read_episodes_csv"]
 
 #: Columns of the per-episode CSV, in order.
 CSV_COLUMNS = ("episode", "return", "length", "success", "env_steps", "env_index", "wall_time")
 
-_SUITE_PREFIXES = {
-    "PixelMountainCar": "mountain_car",
-    "MetaWorld-": "metaworld",
-    "Robosuite-": "robosuite",
-    "Fetch-": "fetch",
-}
-
-
-def suite_of(env_id: str | None) -> str | None:
-    """The suite of an ``sb3_raif/...`` env id (pixel or ``-State`` twin), or ``None`` if it has none.
-
-    ``"sb3_raif/MetaWorld-push-v0"`` -> ``"metaworld"``; suites: ``mountain_car``, ``metaworld``,
-    ``robosuite``, ``fetch``.
-    """
-    if not env_id:
-        return None
-    name = env_id.split("/", 1)[1] if env_id.startswith("sb3_raif/") else env_id
-    for prefix, suite in _SUITE_PREFIXES.items():
-        if name.startswith(prefix):
-            return suite
-    return None
-
 
 def default_offset(env_id: str | None) -> float | None:
-    """The R-S offset of the env's suite (:data:`~sb3_raif.common.metrics.DEFAULT_OFFSETS`), or ``None``."""
+    """The relative-stability offset of the env's suite (``Suite.rs_offset``), or ``None``."""
     suite = suite_of(env_id)
-    return DEFAULT_OFFSETS.get(suite) if suite else None
+    return suite.rs_offset if suite is not None else None
 
 
 def read_episodes_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -105,7 +84,7 @@ class EpisodeMetricsCallback(BaseCallback):
         ``episodes.csv`` in the model logger's folder when it has one, else no CSV.
     :param window: episodes the logged metrics average over (100 in the paper)
     :param offset: per-step reward offset of relative stability. Default: chosen from the env id's suite
-        via :data:`~sb3_raif.common.metrics.DEFAULT_OFFSETS`; required when the suite has none.
+        (:mod:`sb3_raif.envs.suites`); required when the suite has none.
     :param env_id: the env id, for the offset and the CSV's metadata; default: read from the training env
     :param verbose: 1 prints one line per finished episode
     """
@@ -148,7 +127,8 @@ class EpisodeMetricsCallback(BaseCallback):
             if self.offset is None:
                 raise ValueError(
                     f"EpisodeMetricsCallback: no default relative-stability offset for {self.env_id!r} "
-                    f"(defaults exist for the sb3_raif suites {sorted(DEFAULT_OFFSETS)}); pass offset=..."
+                    f"(defaults exist for the sb3_raif suites "
+                    f"{sorted(k for k, v in SUITES.items() if v.rs_offset is not None)}); pass offset=..."
                 )
         if self.csv_path is None:
             log_dir = self.logger.get_dir() if self.logger is not None else None
@@ -185,7 +165,7 @@ class EpisodeMetricsCallback(BaseCallback):
         meta = {"env_id": self.env_id, "offset": self.offset, "window": self.window}
         if self.model is not None:
             meta["algo"] = type(self.model).__name__
-        self.meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+        atomic_write_text(self.meta_path, json.dumps(meta, indent=2) + "\n")
 
     @property
     def meta_path(self) -> Path:

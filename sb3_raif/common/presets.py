@@ -1,4 +1,4 @@
-"""Size presets and constants of the R-AIF agent (DESIGN section 3, paper appendix A-E).
+"""Size presets and constants of the R-AIF agent (section 3 and appendix A-E of the paper).
 
 A :class:`Preset` holds every network size and every constant of the world model (eq. 3-4), the
 behaviour learning (eq. 6-10), the information-gain ensemble (eq. 12-13) and the optimisers. The
@@ -16,8 +16,8 @@ medium        512    36 x 36   40     4 x 256   3 x 256      4x512  6 x 20  4
 large         1024   48 x 48   48     3 x 512   3 x 512      4x768  16x64   15
 ============  =====  ========  =====  ========  ===========  =====  ======  ==
 
-``tiny`` (mountain car) and ``medium`` (Meta-World, robosuite) are the ref values of DESIGN's
-table; ``debug`` is for unit tests only; ``small`` sits between tiny and medium (its cnn/mlp/head
+``tiny`` (mountain car) and ``medium`` (Meta-World, robosuite) are the ref's ``tiny`` and ``medium``
+blocks; ``debug`` is for unit tests only; ``small`` sits between tiny and medium (its cnn/mlp/head
 widths are the ref's ``small`` block, its deter is halved so it stays below medium); ``large`` is
 our own choice, bigger than medium in every size (the ref's ``large`` block has deter 2048 and
 64 x 32 latents), with DreamerV3's default batch 16 x 64 and horizon 15. The ``rssm_units``
@@ -61,6 +61,11 @@ class Preset:
     :param ig_layers: hidden layers of each information-gain ensemble member (appendix D).
     :param ig_units: width of each information-gain ensemble member.
     :param ig_members: number N of ensemble members (4).
+    :param ig_min_std: lower bound of the members' learned sigma (0.1); ``ig_min_std = ig_max_std =
+        1`` is the authors' fixed sigma, which makes eq. 13's second entropy term a constant.
+    :param ig_max_std: upper bound of the members' learned sigma (1.0).
+    :param ig_debias: subtract the IG estimate's expected value when all members agree (about
+        -0.18 nats for N = 4; a constant, no gradient change); ``False`` is eq. 13 literally.
     :param norm_eps: LayerNorm epsilon (1e-3 as DreamerV3).
 
     Batch and imagination:
@@ -75,7 +80,9 @@ class Preset:
     :param free_bits: KL free bits (1.0), applied to dyn and rep separately.
     :param kl_dyn: scale of ``KL(sg(post) || prior)`` (0.5).
     :param kl_rep: scale of ``KL(post || sg(prior))`` (0.1).
-    :param image_loss_scale: scale of the image MSE (summed over pixels, images in ``[-1, 1]``).
+    :param image_loss_scale: scale of the image MSE, summed over pixels in ``[0, 1]`` units (the
+        authors' targets; the decoder works in ``[-1, 1]``, whose squared error is 4x as large and
+        is divided by 4). ``4.0`` gives the squared error in ``[-1, 1]`` units.
     :param vector_loss_scale: scale of the symlog MSE of vector observations.
     :param reward_loss_scale: scale of the reward two-hot NLL.
     :param cont_loss_scale: scale of the continue BCE.
@@ -87,6 +94,8 @@ class Preset:
 
     Behaviour (eq. 6-10):
 
+    :param actor_dist: ``"normal"`` (the authors' and DreamerV3's ``Normal(tanh(mean), std)``,
+        samples clipped where they meet the env) or ``"tanh_normal"`` (a tanh-squashed normal).
     :param actor_min_std: lower std bound of the actor (0.1).
     :param actor_max_std: upper std bound of the actor (1.0).
     :param actor_entropy: eta, weight of the policy entropy ``H[pi]`` (3e-4).
@@ -96,18 +105,21 @@ class Preset:
     :param return_decay: decay of the PEMA return normaliser (0.99).
     :param return_low: lower percentile of PEMA, as a fraction (0.05).
     :param return_high: upper percentile of PEMA, as a fraction (0.95).
-    :param discount: gamma, ``1 - 1 / 333``.
-    :param return_lambda: lambda of the lambda-return (0.95).
+    :param gamma: discount, ``1 - 1 / 333`` (SB3's name; ``RAIF(gamma=...)`` sets it).
+    :param gae_lambda: lambda of the lambda-return (0.95; SB3's name; ``RAIF(gae_lambda=...)``).
     :param actor_refresh: weight of the actor-refresh term (0.5).
     :param contrast_scale: weight of the CRSPP contrastive term (1.0).
+    :param crspp_kl_average: how eq. 5's masked KL is averaged: ``"batch"`` (over all ``B x T``
+        steps, as eq. 5 and the authors' code) or ``"positive"`` (over the ``rho > 0`` steps only).
     :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
     :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
     :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
+    :param ig_scale: factor of eq. 13's IG before it enters ``G``; ``None`` (default) is the authors'
+        ``1 / sqrt(stoch)`` (their runs' tuning, not in the paper), see :attr:`info_gain_scale`.
 
-    Optimisers (Adam; used by the algorithm class):
+    Optimisers (Adam; the world model's learning rate is ``RAIF(learning_rate=...)``, 1e-4):
 
-    :param model_lr: world model and CRSPP learning rate (1e-4).
-    :param model_eps: their Adam epsilon (1e-8).
+    :param model_eps: Adam epsilon of the world model and CRSPP (1e-8).
     :param model_clip: their gradient-norm clip (1000).
     :param actor_lr: actor learning rate (3e-5).
     :param actor_eps: actor Adam epsilon (1e-5).
@@ -118,7 +130,6 @@ class Preset:
     :param ig_lr: IG ensemble learning rate (1e-4).
     :param ig_eps: IG ensemble Adam epsilon (1e-5).
     :param ig_clip: IG ensemble gradient-norm clip (100).
-    :param train_ratio: replayed steps per env step (64).
     """
 
     # sizes
@@ -139,6 +150,9 @@ class Preset:
     sequence_length: int
     imagination_horizon: int
     ig_members: int = 4
+    ig_min_std: float = 0.1
+    ig_max_std: float = 1.0
+    ig_debias: bool = True
     cnn_min_res: int = 4
     rssm_initial: str = "learned"
     norm_eps: float = 1e-3
@@ -156,6 +170,7 @@ class Preset:
     bins_high: float = 20.0
     action_clip: float = 1.0
     # behaviour
+    actor_dist: str = "normal"
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
     actor_entropy: float = 3e-4
@@ -165,15 +180,16 @@ class Preset:
     return_decay: float = 0.99
     return_low: float = 0.05
     return_high: float = 0.95
-    discount: float = 1.0 - 1.0 / 333.0
-    return_lambda: float = 0.95
+    gamma: float = 1.0 - 1.0 / 333.0
+    gae_lambda: float = 0.95
     actor_refresh: float = 0.5
     contrast_scale: float = 1.0
+    crspp_kl_average: str = "batch"
     g_reward: float = 1.0
     g_similarity: float = 1.0
     g_info_gain: float = 1.0
+    ig_scale: float | None = None
     # optimisers
-    model_lr: float = 1e-4
     model_eps: float = 1e-8
     model_clip: float = 1000.0
     actor_lr: float = 3e-5
@@ -185,7 +201,6 @@ class Preset:
     ig_lr: float = 1e-4
     ig_eps: float = 1e-5
     ig_clip: float = 100.0
-    train_ratio: float = 64.0
     name: str = field(default="custom", compare=False)
 
     def __post_init__(self) -> None:
@@ -202,14 +217,29 @@ class Preset:
                 raise ValueError(f"Preset.{key} must be >= 0, got {getattr(self, key)}")
         if self.rssm_initial not in ("learned", "zeros"):
             raise ValueError(f"Preset.rssm_initial must be 'learned' or 'zeros', got {self.rssm_initial!r}")
+        choices = {"actor_dist": ("normal", "tanh_normal"), "crspp_kl_average": ("batch", "positive")}
+        for key, allowed in choices.items():
+            if getattr(self, key) not in allowed:
+                raise ValueError(f"Preset.{key} must be one of {allowed}, got {getattr(self, key)!r}")
+        if self.ig_scale is not None and not self.ig_scale >= 0.0:
+            raise ValueError(f"Preset.ig_scale must be >= 0 or None, got {self.ig_scale}")
+        if not 0.0 < self.ig_min_std <= self.ig_max_std:
+            raise ValueError(f"need 0 < ig_min_std <= ig_max_std, got {self.ig_min_std}, {self.ig_max_std}")
         if not 0.0 < self.actor_min_std <= self.actor_max_std:
             raise ValueError(
                 f"need 0 < actor_min_std <= actor_max_std, got {self.actor_min_std}, {self.actor_max_std}"
             )
         if not 0.0 <= self.unimix < 1.0:
             raise ValueError(f"Preset.unimix must be in [0, 1), got {self.unimix}")
-        if not 0.0 < self.discount <= 1.0 or not 0.0 <= self.return_lambda <= 1.0:
-            raise ValueError(f"need 0 < discount <= 1 and 0 <= return_lambda <= 1, got {self}")
+        if not 0.0 < self.gamma <= 1.0 or not 0.0 <= self.gae_lambda <= 1.0:
+            raise ValueError(
+                f"need 0 < gamma <= 1 and 0 <= gae_lambda <= 1, got {self.gamma}, {self.gae_lambda}"
+            )
+
+    @property
+    def info_gain_scale(self) -> float:
+        """The factor of IG in ``G``: ``ig_scale``, or ``1 / sqrt(stoch)`` when it is ``None``."""
+        return 1.0 / self.stoch**0.5 if self.ig_scale is None else float(self.ig_scale)
 
     @property
     def stoch_size(self) -> int:
@@ -224,10 +254,6 @@ class Preset:
     def replace(self, **overrides: Any) -> Preset:
         """Copy with some fields changed (see :func:`get_preset` for the checks)."""
         return get_preset(self, **overrides)
-
-    def to_dict(self) -> dict[str, Any]:
-        """All fields as a plain dict (e.g. for logging or saving)."""
-        return dataclasses.asdict(self)
 
 
 PRESETS: dict[str, Preset] = {

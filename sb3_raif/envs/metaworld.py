@@ -16,8 +16,8 @@ import mujoco
 import numpy as np
 from gymnasium import spaces
 
-from sb3_raif.envs.registration import METAWORLD_STEPS
 from sb3_raif.envs.rendering import CameraSpec, FreeCamera
+from sb3_raif.envs.suites import SUITES
 from sb3_raif.envs.wrappers import (
     ActionRepeat,
     CheckedAction,
@@ -115,7 +115,7 @@ def make_metaworld(
     image_size: int = 64,
     cameras: Mapping[str, CameraSpec] | None = None,
     action_repeat: int = ACTION_REPEAT,
-    max_episode_steps: int = METAWORLD_STEPS,
+    max_episode_steps: int = SUITES["metaworld"].max_steps,
     state: bool = False,
     render_mode: str | None = None,
 ) -> gym.Env:

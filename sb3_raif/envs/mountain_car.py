@@ -20,7 +20,7 @@ from sb3_raif.envs.wrappers import ActionRepeat, CheckedAction, SparseReward, Su
 
 MIN_POSITION = -1.2
 MAX_POSITION = 0.6
-#: Success: the car's position reaches the flag (DESIGN.md section 4); it ends the episode.
+#: Success: the car's position reaches the flag (appendix G of the paper); it ends the episode.
 GOAL_POSITION = 0.45
 
 BACKGROUND = (20, 20, 20)

@@ -6,6 +6,7 @@ Examples::
     python -m sb3_raif.experts train --env sb3_raif/MetaWorld-reach-State-v0 --algo scripted
     python -m sb3_raif.experts collect --env sb3_raif/PixelMountainCar-v0 --expert ppo --steps 1000 \\
         --dataset-id sb3_raif/mountain-car-expert-v0
+    python -m sb3_raif.experts seed --env sb3_raif/MetaWorld-reach-v0   # the suite's expert + its data
     python -m sb3_raif.experts evaluate --env sb3_raif/PixelMountainCar-State-v0 --expert heuristic
     python -m sb3_raif.experts list
 """
@@ -40,7 +41,10 @@ def _parser() -> argparse.ArgumentParser:
         "--out", default=None, help="expert directory (default $SB3_RAIF_EXPERTS/<env>/<algo>/)"
     )
     train.add_argument(
-        "-conf", "--conf-file", default=None, help="hyperparameter file (default zoo_hyperparams/<algo>.yml)"
+        "-conf",
+        "--conf-file",
+        default=None,
+        help="hyperparameter file (default sb3_raif/zoo/hyperparams/<algo>.yml)",
     )
     train.add_argument(
         "-params",
@@ -88,6 +92,16 @@ def _parser() -> argparse.ArgumentParser:
     )
     collect.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
+    seed = sub.add_parser(
+        "seed", help="make an env's seed data with its suite's expert (trained first when missing)"
+    )
+    seed.add_argument("--env", required=True, help="pixel env id, e.g. sb3_raif/MetaWorld-reach-v0")
+    seed.add_argument("--dataset-id", default=None, help="Minari id (default: the suite's, e.g. "
+                      "sb3_raif/metaworld-reach-expert-v0)")  # fmt: skip
+    seed.add_argument("--steps", type=int, default=None, help="expert steps (default: the suite's)")
+    seed.add_argument("--seed", type=int, default=0)
+    seed.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+
     evaluate = sub.add_parser("evaluate", help="evaluate an expert on the state twin")
     evaluate.add_argument("--env", required=True)
     evaluate.add_argument("--expert", required=True)
@@ -99,7 +113,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _list_experts() -> int:
-    from sb3_raif.experts import INFO_FILE, experts_root
+    from sb3_raif.experts.experts import INFO_FILE, experts_root
 
     root = experts_root()
     infos = sorted(root.glob(f"*/*/{INFO_FILE}"))
@@ -175,6 +189,13 @@ def main(argv: list[str] | None = None) -> int:
                 f"{meta.get('expert_success_rate', float('nan')):.2f}, "
                 f"mean return {meta.get('mean_return', float('nan')):.1f}"
             )
+        elif args.command == "seed":
+            from sb3_raif.experts.seed_data import ensure_seed_data
+
+            dataset_id = ensure_seed_data(
+                args.env, args.dataset_id, args.steps, seed=args.seed, progress=not args.no_progress
+            )
+            print(f"seed data of {args.env}: {dataset_id}")
         elif args.command == "evaluate":
             from sb3_raif.experts.train import evaluate_expert
 

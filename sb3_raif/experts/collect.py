@@ -15,7 +15,7 @@ Why ``pixels``: Minari 0.5 stores every uint8 image observation as a JPEG (both 
 formats), which is lossy: on these 64x64 frames a mean error of 3-5 intensity levels, more than 8 on
 12-20 % of the pixels and up to about 170 on small coloured objects (chroma subsampling). The flat copy
 is not taken for an image, so Minari keeps it exactly, and
-:func:`sb3_raif.experts.dataset.load_episodes` returns the exact frames from it. ``lossless=False``
+:func:`sb3_raif.common.datasets.load_episodes` returns the exact frames from it. ``lossless=False``
 leaves it out (the dataset is then about 10x smaller and its images are JPEG-decoded).
 
 The episodes are written with Minari's own ``create_dataset_from_buffers`` and
@@ -36,13 +36,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sb3_raif.common.metrics_callback import suite_of
-from sb3_raif.experts import Expert, load_expert
+from sb3_raif.envs.suites import suite_of
+from sb3_raif.experts.experts import Expert, load_expert
 
-__all__ = ["FLOOR_RETURNS", "collect_dataset", "normalize_dataset_id"]
-
-#: Return of an episode that never succeeds (Minari's ``ref_min_score``), per suite.
-FLOOR_RETURNS = {"mountain_car": -200.0, "metaworld": -480.0, "robosuite": 0.0, "fetch": -50.0}
+__all__ = ["collect_dataset", "normalize_dataset_id"]
 
 
 def normalize_dataset_id(dataset_id: str) -> str:
@@ -256,10 +253,10 @@ def collect_dataset(
             "lossless_pixels": lossless,
         }
     }
-    if suite in FLOOR_RETURNS:
+    if suite is not None:
         # For minari.get_normalized_score: the never-solved return and the expert's mean return.
         metadata.update(
-            ref_min_score=FLOOR_RETURNS[suite],
+            ref_min_score=suite.reward_floor,
             ref_max_score=float(np.mean(returns)),
             num_episodes_average_score=len(returns),
         )

@@ -1,11 +1,12 @@
 """Train (or just evaluate) an expert on a state twin, with rl-zoo3's hyperparameter machinery.
 
 ``python -m sb3_raif.experts train --env sb3_raif/PixelMountainCar-State-v0 --algo ppo`` reads
-``zoo_hyperparams/ppo.yml`` (rl-zoo3 format: one block per env id, else the ``default`` block), builds
-the envs and the model with rl-zoo3's :class:`~rl_zoo3.exp_manager.ExperimentManager` (schedules,
-``normalize``, ``policy_kwargs`` strings, ``n_envs``, action noise, wrappers and callbacks exactly as
-rl-zoo3 reads them), trains it with a progress bar, evaluates it and writes into the expert directory
-(default ``$SB3_RAIF_EXPERTS/<env name>/<algo>/``, see :func:`sb3_raif.experts.expert_dir`):
+``sb3_raif/zoo/hyperparams/ppo.yml`` (rl-zoo3 format: one block per env id, else the ``default``
+block), builds the envs and the model with rl-zoo3's
+:class:`~rl_zoo3.exp_manager.ExperimentManager` (schedules, ``normalize``, ``policy_kwargs`` strings,
+``n_envs``, action noise, wrappers and callbacks exactly as rl-zoo3 reads them), trains it with a
+progress bar, evaluates it and writes into the expert directory (default
+``$SB3_RAIF_EXPERTS/<env name>/<algo>/``, see :func:`sb3_raif.experts.expert_dir`):
 
 * ``model.zip``: the SB3 model; ``vecnormalize.pkl``: its ``VecNormalize`` statistics when used
 * ``expert.json``: success rate, mean return, episodes, timesteps, wall time, hyperparameters
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_raif.experts import (
+from sb3_raif.experts.experts import (
     BUILTIN_EXPERTS,
     INFO_FILE,
     MODEL_FILE,
@@ -57,22 +58,13 @@ RUN_FILES = (
     "evaluations.npz",
 )
 
-_HYPERPARAMS_DIR = "zoo_hyperparams"
-
 
 def default_conf_file(algo: str) -> Path:
-    """``zoo_hyperparams/<algo>.yml`` next to the package (a source checkout), else in the cwd."""
-    candidates = [
-        Path(__file__).resolve().parents[2] / _HYPERPARAMS_DIR / f"{algo}.yml",
-        Path.cwd() / _HYPERPARAMS_DIR / f"{algo}.yml",
-    ]
-    for path in candidates:
-        if path.exists():
-            return path
-    raise FileNotFoundError(
-        f"no hyperparameter file for {algo!r}; looked at {', '.join(map(str, candidates))} "
-        f"(pass --conf-file PATH, an rl-zoo3 style .yml)"
-    )
+    """The hyperparameter file of ``algo``: this package's ``sb3_raif/zoo/hyperparams/<algo>.yml``,
+    else ``./zoo_hyperparams/<algo>.yml`` (:func:`sb3_raif.zoo.hyperparams_file`)."""
+    from sb3_raif.zoo import hyperparams_file
+
+    return hyperparams_file(algo)
 
 
 def evaluate_expert(
@@ -193,7 +185,7 @@ def train_expert(
     :param n_timesteps: override the file's ``n_timesteps``
     :param seed: seed of training (env and model)
     :param out: the expert directory; default :func:`~sb3_raif.experts.expert_dir` of ``(env_id, algo)``
-    :param conf_file: rl-zoo3 style hyperparameter file; default ``zoo_hyperparams/<algo>.yml``
+    :param conf_file: rl-zoo3 style hyperparameter file; default :func:`default_conf_file`
     :param hyperparams: overrides of single hyperparameters (rl-zoo3's ``--hyperparams``)
     :param eval_episodes: episodes of the final evaluation (written to ``expert.json``)
     :param eval_freq: rl-zoo3's periodic ``EvalCallback`` every ``eval_freq`` steps (-1: off); it keeps

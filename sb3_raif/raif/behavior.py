@@ -40,7 +40,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from sb3_raif.common.distributions import BoundedTanhNormal, OneHotDist, TwoHotDist, make_bins
+from sb3_raif.common.distributions import BoundedNormal, BoundedTanhNormal, OneHotDist, TwoHotDist, make_bins
 from sb3_raif.common.networks import MLP, CompiledMethods, frozen
 from sb3_raif.common.normalization import ReturnNormalizer
 from sb3_raif.common.presets import Preset, get_preset
@@ -54,12 +54,23 @@ ObjectiveFn = Callable[[Traj], torch.Tensor]
 ExtraLossFn = Callable[[Traj], tuple[torch.Tensor, Mapping[str, Any]]]
 
 
+ACTOR_DISTS: dict[str, type[BoundedNormal] | type[BoundedTanhNormal]] = {
+    "normal": BoundedNormal,
+    "tanh_normal": BoundedTanhNormal,
+}
+
+
 class Actor(nn.Module):
-    """Policy ``pi_psi(a | s)``: MLP on the model feature -> :class:`BoundedTanhNormal`.
+    """Policy ``pi_psi(a | s)``: MLP on the model feature -> the ``preset.actor_dist`` distribution.
+
+    ``"normal"`` (default, the authors' code and DreamerV3): :class:`BoundedNormal`,
+    ``Normal(tanh(mean), std)``, samples clipped to the bounds only where they meet the env;
+    ``"tanh_normal"``: :class:`BoundedTanhNormal`, samples inside ``(-1, 1)``.
 
     :param feat_dim: model feature size ``deter + stoch * classes``.
-    :param action_dim: action size A (actions in ``(-1, 1)^A``).
-    :param preset: ``actor_layers``, ``actor_units``, ``actor_min_std``, ``actor_max_std``.
+    :param action_dim: action size A (the env's bounds map to ``[-1, 1]^A``).
+    :param preset: ``actor_layers``, ``actor_units``, ``actor_min_std``, ``actor_max_std``,
+        ``actor_dist``.
     """
 
     def __init__(self, feat_dim: int, action_dim: int, preset: Preset) -> None:
@@ -67,19 +78,20 @@ class Actor(nn.Module):
         self.action_dim = int(action_dim)
         self.min_std = preset.actor_min_std
         self.max_std = preset.actor_max_std
+        self.dist_class = ACTOR_DISTS[preset.actor_dist]
         self.net = MLP(
             feat_dim, preset.actor_layers, preset.actor_units, 2 * self.action_dim, norm_eps=preset.norm_eps
         )
 
-    def forward(self, feat: torch.Tensor) -> BoundedTanhNormal:
+    def forward(self, feat: torch.Tensor) -> BoundedNormal | BoundedTanhNormal:
         """:param feat: ``(..., F)``. :return: distribution over ``(..., A)`` actions."""
-        return BoundedTanhNormal.from_output(self.net(feat), self.min_std, self.max_std)
+        return self.dist_class.from_output(self.net(feat), self.min_std, self.max_std)
 
     def act(self, feat: torch.Tensor, deterministic: bool = False) -> torch.Tensor:
-        """Action ``(..., A)`` without gradients: ``tanh(mean)`` or a sample."""
+        """Action ``(..., A)`` in ``[-1, 1]`` without gradients: ``tanh(mean)`` or a clipped sample."""
         with torch.no_grad():
             dist = self(feat)
-            return dist.mode() if deterministic else dist.sample()
+            return dist.mode() if deterministic else dist.sample().clamp(-1.0, 1.0)
 
 
 class Critic(nn.Module):
@@ -193,8 +205,8 @@ class Behavior(CompiledMethods, nn.Module):
     :param preset: a :class:`Preset` or its name.
     :param feat_dim: model feature size (``WorldModel.feat_dim``).
     :param action_dim: action size A.
-    :param gamma: discount (default ``preset.discount`` = ``1 - 1/333``).
-    :param lam: lambda of the lambda-return (default ``preset.return_lambda`` = 0.95).
+    :param gamma: discount (default ``preset.gamma`` = ``1 - 1/333``).
+    :param lam: lambda of the lambda-return (default ``preset.gae_lambda`` = 0.95).
     :param cont_mode: how the continue head becomes the discount of imagined steps: ``"mode"``
         (DreamerV3 / ref: ``1[sigmoid(logit) > 0.5]``, no gradient) or ``"mean"`` (the
         probability, differentiable).
@@ -214,8 +226,8 @@ class Behavior(CompiledMethods, nn.Module):
         if cont_mode not in ("mode", "mean"):
             raise ValueError(f"cont_mode must be 'mode' or 'mean', got {cont_mode!r}")
         self.preset = preset
-        self.gamma = preset.discount if gamma is None else float(gamma)
-        self.lam = preset.return_lambda if lam is None else float(lam)
+        self.gamma = preset.gamma if gamma is None else float(gamma)
+        self.lam = preset.gae_lambda if lam is None else float(lam)
         self.cont_mode = cont_mode
         self.actor = Actor(feat_dim, action_dim, preset)
         self.critic = Critic(feat_dim, preset)
@@ -240,7 +252,7 @@ class Behavior(CompiledMethods, nn.Module):
 
     # The rollout and the four steps of :meth:`losses` around the objective hook and the
     # (stateful) return normaliser; each is one ``torch.compile`` graph with ``compiled=True``
-    # (the rollout at the tiny preset, 1,024 starts x 8 steps fwd + bwd on 2 cores: 186 -> 163 ms).
+    # (docs/speed.md has what each saves).
     def _imagine(self, world_model: WorldModel, start: Mapping[str, torch.Tensor], horizon: int) -> Traj:
         """:func:`imagine` with this actor."""
         return imagine(world_model, self.actor, start, horizon)

@@ -19,7 +19,7 @@ diagonal Gaussian ``N(mu_i, sigma_i)`` over the *next* flattened one-hot stoch.
   :func:`~sb3_raif.common.networks.frozen` so the ensemble's weights get no gradient from the
   actor loss.
 
-Differences from the authors' code (DESIGN section 3): sigma is *learned*, bounded to
+Differences from the authors' code (docs/raif.md lists them): sigma is *learned*, bounded to
 ``[min_std, max_std]`` (the ref fixed sigma = 1, which made the second entropy term constant).
 
 Members are evaluated in one batched computation: the weights of layer ``l`` of all members are
@@ -77,8 +77,8 @@ def _bounded_std_backward(grad_std: torch.Tensor, std: torch.Tensor, lo: float, 
 
 # The two functions below fuse the elementwise work on the ``(N, M, D)`` member outputs (4 x 8192 x
 # 1024 floats for one tiny-preset imagination batch) into a few passes with hand-written backward
-# formulas: plain autograd needed ~3x the passes, and ``Tensor.var(dim=0)`` alone was 5x slower
-# than the unrolled member reduction used here (measured on the 2-core CPU box).
+# formulas: plain autograd needs about 3x the passes, and ``Tensor.var(dim=0)`` is much slower than
+# the unrolled member reduction used here (docs/speed.md).
 class _GaussianNLL(torch.autograd.Function):
     """``nll = sum_d [z_d^2 / 2 + ln sigma_d] + D ln(2 pi) / 2``, ``z = (x - mu) / sigma`` (eq. 12).
 
@@ -164,9 +164,8 @@ def _head(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
     Eager, one ``baddbmm``. Under ``torch.compile`` the bias is added after a plain ``bmm``, where
     Inductor fuses it into the elementwise kernel that follows: ``baddbmm`` first copies the
-    broadcast bias into its whole output and its GEMM then accumulates onto it. Measured at the
-    tiny preset (eq. 13 forward + backward on 8,192 states, 2-core CPU): compiled 336-341 -> 280-285
-    ms; eager the fused ``baddbmm`` stays faster (349 vs 372 ms).
+    broadcast bias into its whole output and its GEMM then accumulates onto it. Eager, the fused
+    ``baddbmm`` stays the faster form (both measured in docs/speed.md).
     """
     if torch.compiler.is_compiling():
         return torch.bmm(x, w) + b
@@ -239,8 +238,7 @@ _compiled_chunk_kernels: tuple | None = None
 def _chunk_kernels(compiled: bool) -> tuple:
     """``(forward, grad_x)`` chunk functions, eager or through ``torch.compile``.
 
-    Compiled, Inductor fuses the ~20 elementwise passes of a chunk into a few loops: the IG's
-    forward and backward on 8,192 states took 205 ms instead of 334 ms (tiny preset, 2 cores).
+    Compiled, Inductor fuses the ~20 elementwise passes of a chunk into a few loops (docs/speed.md).
     """
     global _compiled_chunk_kernels
     if not compiled:
@@ -313,9 +311,7 @@ class _ChunkedInfoGain(torch.autograd.Function):
 
 
 #: States per chunk of :class:`_ChunkedInfoGain` (``4 x 256 x 1024`` floats, 4 MB, per member
-#: output). Measured at the tiny preset (eq. 13 forward + backward on 8,192 states with the noise
-#: and hidden layers, 2-core CPU): 32 to 1,024 states per chunk; 256 was fastest both compiled
-#: (331 ms; 353 at 128, 462 at 32, 347 at 1,024) and eager (349 ms; 364 at 128).
+#: output): of 32 to 1,024 states per chunk, 256 was fastest compiled and eager (docs/speed.md).
 IG_CHUNK = 256
 
 

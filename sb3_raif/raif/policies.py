@@ -13,6 +13,7 @@ env, as :meth:`predict` returns and takes them (the way ``RecurrentPPO`` passes 
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -34,6 +35,15 @@ from sb3_raif.raif.world_model import (
     observation_shapes_from_space,
     tensors_to_floats,
 )
+
+#: Metrics that are nan by design when a batch has no step to measure them on (no rho > 0 or
+#: rho < 0 step); every other loss, term or gradient norm must be finite for an update to be taken.
+NOT_MEASURED = frozenset({"crspp/similarity_pos", "crspp/similarity_neg", "crspp/kl_raw"})
+
+
+def nonfinite_terms(metrics: dict[str, float]) -> list[str]:
+    """Names of the non-finite losses, terms and gradient norms among an update's ``metrics``."""
+    return sorted(k for k, v in metrics.items() if k not in NOT_MEASURED and not math.isfinite(v))
 
 
 class RAIFState(NamedTuple):
@@ -117,6 +127,8 @@ class RAIFPolicy(BasePolicy):
         self.compile_networks = bool(compile_networks)
         #: run the update steps with denormals flushed to zero (set by ``RAIF(tune_cpu=True)`` on CPU)
         self.flush_denormals = False
+        #: the non-finite terms that made the last update step skip its optimiser steps ([] if none)
+        self.skipped_terms: list[str] = []
         self.action_dim = int(np.prod(action_space.shape))
         self._build(lr_schedule)
 
@@ -135,7 +147,15 @@ class RAIFPolicy(BasePolicy):
 
         self.crspp = CRSPP(self.world_model.encoder.out_dim, p) if self.use_crspp else None
         self.info_gain = (
-            InfoGainEnsemble(self.world_model.feat_dim, self.action_dim, p.stoch * p.classes, p)
+            InfoGainEnsemble(
+                self.world_model.feat_dim,
+                self.action_dim,
+                p.stoch * p.classes,
+                p,
+                min_std=p.ig_min_std,
+                max_std=p.ig_max_std,
+                debias=p.ig_debias,
+            )
             if self.use_ig
             else None
         )
@@ -145,10 +165,10 @@ class RAIFPolicy(BasePolicy):
             and issubclass(self.optimizer_class, (th.optim.Adam, th.optim.AdamW))
             and not {"fused", "foreach"} & kwargs.keys()
         ):
-            # One fused kernel per parameter group instead of a loop of small ops per tensor:
-            # the world-model step took 3.0 ms instead of 11.8 ms (tiny, CPU). Same update rule.
+            # One fused kernel per parameter group instead of a loop of small ops per tensor
+            # (about 4x faster on CPU, docs/speed.md). Same update rule.
             kwargs["fused"] = True
-        # World model and CRSPP share the encoder, hence one optimiser (DESIGN section 3).
+        # World model and CRSPP share the encoder (section 3.2 of the paper), hence one optimiser.
         model_params = list(self.world_model.parameters())
         if self.crspp is not None:
             model_params += list(self.crspp.parameters())
@@ -216,22 +236,33 @@ class RAIFPolicy(BasePolicy):
         self.world_model_optimizer.zero_grad(set_to_none=True)
         loss.backward()
         norm = th.nn.utils.clip_grad_norm_(self._model_parameters(), p.model_clip)
-        self.world_model_optimizer.step()
         metrics["world_model/grad_norm"] = float(norm)
+        optimizers = [self.world_model_optimizer]
         if self.info_gain is not None:
             assert self.info_gain_optimizer is not None
+            # The ensemble learns from the detached posterior: its step does not depend on the
+            # world model's, so both are checked before either is taken.
             ig_loss, ig_metrics = self.info_gain.loss(
                 *self.info_gain.training_batch(starts, samples.action, samples.is_first)
             )
             self.info_gain_optimizer.zero_grad(set_to_none=True)
             ig_loss.backward()
-            th.nn.utils.clip_grad_norm_(self.info_gain.parameters(), p.ig_clip)
-            self.info_gain_optimizer.step()
+            ig_norm = th.nn.utils.clip_grad_norm_(self.info_gain.parameters(), p.ig_clip)
             metrics.update(ig_metrics)
+            metrics["ig/grad_norm"] = float(ig_norm)
+            optimizers.append(self.info_gain_optimizer)
+        self.skipped_terms = nonfinite_terms(metrics)
+        if self.skipped_terms:
+            for optimizer in optimizers:
+                optimizer.zero_grad(set_to_none=True)
+        else:
+            for optimizer in optimizers:
+                optimizer.step()
         return starts, metrics
 
     def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
-        """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - IG`` with the preset's scales."""
+        """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - ig_scale * IG`` with the preset's
+        ``g_*`` scales (``ig_scale``: the authors' ``1 / sqrt(stoch)`` by default)."""
         p = self.preset
         if self.crspp is None and self.info_gain is None:
             return None
@@ -254,7 +285,8 @@ class RAIFPolicy(BasePolicy):
                 info_gain = self.info_gain.info_gain(
                     feat, action, fused=self.fused_kernels, compiled=self.compile_networks
                 )
-                g = g - p.g_info_gain * info_gain
+                # The authors scale eq. 13's IG by 1 / sqrt(stoch) (preset.ig_scale); logged unscaled.
+                g = g - p.g_info_gain * p.info_gain_scale * info_gain
                 extra["behavior/info_gain"] = info_gain.detach().mean()
             return g
 
@@ -293,6 +325,8 @@ class RAIFPolicy(BasePolicy):
         self, start_states: dict[str, th.Tensor], samples: SequenceSamples, train_actor: bool
     ) -> tuple[dict[str, float], dict[str, th.Tensor]]:
         p = self.preset
+        normalizer = self.behavior.return_normalizer
+        normalizer_state = {k: v.clone() for k, v in normalizer.state_dict().items()}
         flat = flatten_states(start_states)
         pref_start = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")} or None
         objective = self._objective_fn(pref_start)
@@ -313,20 +347,29 @@ class RAIFPolicy(BasePolicy):
                 {"behavior/actor_refresh_loss": refresh_loss, "behavior/refresh_weight": refresh_weight}
             )
         self.critic_optimizer.zero_grad(set_to_none=True)
+        optimizers = [self.critic_optimizer]
         if train_actor:
             self.actor_optimizer.zero_grad(set_to_none=True)
             (actor_loss + critic_loss).backward()
             extra["behavior/actor_grad_norm"] = th.nn.utils.clip_grad_norm_(
                 self.behavior.actor_parameters(), p.actor_clip
             )
-            self.actor_optimizer.step()
+            optimizers.append(self.actor_optimizer)
         else:
             critic_loss.backward()
         extra["behavior/critic_grad_norm"] = th.nn.utils.clip_grad_norm_(
             self.behavior.critic_parameters(), p.critic_clip
         )
-        self.critic_optimizer.step()
         metrics.update(tensors_to_floats(extra))
+        self.skipped_terms = nonfinite_terms(metrics)
+        if self.skipped_terms:
+            # Keep the last good state: no step, and the return normaliser as it was.
+            normalizer.load_state_dict(normalizer_state)
+            for optimizer in optimizers:
+                optimizer.zero_grad(set_to_none=True)
+        else:
+            for optimizer in optimizers:
+                optimizer.step()
         return metrics, traj
 
     def set_training_mode(self, mode: bool) -> None:
@@ -376,8 +419,7 @@ class RAIFPolicy(BasePolicy):
         embed = self.world_model.encode_obs(obs)
         post = self.world_model.rssm.posterior_step(prev, prev_action, embed, is_first, not deterministic)
         feat = self.world_model.rssm.get_feat(post)
-        dist = self.behavior.actor(feat)
-        action = dist.mode() if deterministic else dist.sample()
+        action = self.behavior.actor.act(feat, deterministic)  # in [-1, 1], as the env gets it
         new_state = RAIFState(
             post["deter"].cpu().numpy(), post["stoch"].cpu().numpy(), action.cpu().numpy().astype(np.float32)
         )

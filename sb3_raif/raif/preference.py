@@ -84,9 +84,9 @@ def cosine_to_target(x: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -
     """``cos(x, sg(target))`` over the last dimension, differentiable in ``x`` only.
 
     The value of ``F.cosine_similarity(x, target.detach(), eps=eps)`` (each norm clamped at ``eps``)
-    with the target normalised once without gradients and one dot product per row: half the time
-    of ``F.cosine_similarity`` forward and backward on the ``(H, N, F)`` imagined features
-    (31 vs 65 ms at the tiny preset), which also differentiates the target.
+    with the target normalised once without gradients and one dot product per row: about half the
+    time of ``F.cosine_similarity`` forward and backward on the ``(H, N, F)`` imagined features
+    (which also differentiates the target; docs/speed.md has the numbers).
 
     :param x: ``(..., F)``.
     :param target: ``(..., F)``, treated as a constant.
@@ -213,8 +213,8 @@ class CRSPP(LatentStateModel):
         :param horizon: H >= 0.
         :param sample: sample the prior latents (True, as eq. 8's ``s_hat ~ p_phi``) or take modes.
         :param compiled: run the rollout through ``torch.compile`` (training batches with
-            ``compile_networks``; 54 -> 38 ms at the tiny preset's 1,024 x 8; sampled latents then
-            use Inductor's random numbers).
+            ``compile_networks``, docs/speed.md; sampled latents then use Inductor's random
+            numbers).
         :return: ``{"deter": (H+1, N, D), "stoch": (H+1, N, S, C), "logits": (H+1, N, S, C)}``.
         """
         if horizon < 0:
@@ -265,17 +265,15 @@ class CRSPP(LatentStateModel):
 
         ``loss = KL_term + contrast_term`` with
 
-        * ``KL_term = sum_t [rho_t > 0] KLbal_t / max(1, #{rho_t > 0})``: the balanced KL with free
-          bits (dyn ``preset.kl_dyn`` with sg(posterior), rep ``preset.kl_rep`` with sg(prior),
-          each clipped at ``preset.free_bits`` per step, as the world model) averaged over the
-          *positive* steps only, and 0 when the batch has none. Normalising by the number of
-          positive steps (not by ``B*T``) keeps the term's scale independent of how many positive
-          steps a batch holds: batches alternate between the normal buffer (few or no positive
-          steps) and the positive buffer (many), and a ``B*T`` mean would make the KL's weight
-          against the contrast term (and the gradient scale the shared Adam sees) swing with that
-          fraction, e.g. a 5 % positive batch would train the preference prior 10x more weakly
-          than a 50 % one. The price: in a batch with a single positive step that step carries the
-          full KL weight (bounded by the free bits, which zero the gradient of well-fit steps).
+        * ``KL_term = mean_{B,T}([rho_t > 0] KLbal_t)``: the balanced KL with free bits (dyn
+          ``preset.kl_dyn`` with sg(posterior), rep ``preset.kl_rep`` with sg(prior), each clipped
+          at ``preset.free_bits`` per step, as the world model), kept on the ``rho_t > 0`` steps
+          (eq. 5's ``max(0, sgn rho_t)``) and averaged over all ``B x T`` steps, as eq. 5 and the
+          authors' code; 0 when the batch has no positive step. With
+          ``preset.crspp_kl_average="positive"`` the sum is divided by ``max(1, #{rho_t > 0})``
+          instead: a scale that does not swing with the positive fraction of a batch, but in a
+          batch of 5 % positive steps about 20x the paper's weight, and a single positive step
+          then pulls the shared encoder as hard as a whole batch.
         * ``contrast_term = -contrast_scale * mean_{B,T}(rho_t * cos(feat(s_hat_t), sg(feat(s_t))))``
           over all steps (``rho_t = 0`` steps contribute nothing); ``s_hat_t`` the CRSPP posterior
           sample, ``s_t`` the world-model posterior sample. ``wm_post`` is detached here, so no
@@ -307,7 +305,10 @@ class CRSPP(LatentStateModel):
         pos = (rho > 0).to(embed.dtype)
         neg = (rho < 0).to(embed.dtype)
         n_pos = pos.sum()
-        kl_term = (kl_step * pos).sum() / n_pos.clamp(min=1.0)
+        # Eq. 5 is a per-step loss averaged over B x T (the authors' code too); "positive" divides
+        # by the number of rho > 0 steps instead (about 20x stronger at 5 % positive steps).
+        count = n_pos.clamp(min=1.0) if p.crspp_kl_average == "positive" else rho.numel()
+        kl_term = (kl_step * pos).sum() / count
         # Contrast term of eq. 5: cos(s_hat_t, sg(s_t)) over concat(deter, flat one-hot stoch).
         wm_feat = torch.cat([wm_post["deter"].detach(), wm_post["stoch"].detach().flatten(-2)], dim=-1)
         cos = cosine_to_target(self.get_feat(post), wm_feat)  # (B, T)

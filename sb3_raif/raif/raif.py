@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import inspect
 import io
 import pathlib
+import pickle
+import warnings
+from collections.abc import Iterable
 from dataclasses import fields
 from typing import Any, ClassVar, TypeVar
 
@@ -14,20 +18,32 @@ from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_pkl
+from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecTransposeImage
 
+from sb3_raif.common.atomic import atomic_path, check_model_zip
 from sb3_raif.common.buffers import SequenceReplayBuffer
-from sb3_raif.common.callbacks import ImaginationCallback, SelfRevisionCallback, label_episode
-from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
+from sb3_raif.common.dual_buffer import RAIF_EXTRA_KEYS, DualSequenceReplayBuffer
 from sb3_raif.common.performance import resolve_precision, tune_cpu
 from sb3_raif.common.presets import Preset, get_preset
+from sb3_raif.raif.callbacks import ImaginationCallback, SelfRevisionCallback
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
+from sb3_raif.raif.self_revision import label_episode
+from sb3_raif.raif.world_model import observation_shapes_from_space
 
 SelfRAIF = TypeVar("SelfRAIF", bound="RAIF")
 
-_PRESET_FIELDS = {f.name for f in fields(Preset)}
+
+class NonFiniteUpdateWarning(RuntimeWarning):
+    """An update skipped its optimiser steps because a loss, term or gradient was nan or inf."""
+
+
+_PRESET_FIELDS = frozenset(f.name for f in fields(Preset))
+#: Preset fields that RAIF's constructor sets (SB3's names); policy_kwargs may not set them too.
+_CONSTRUCTOR_FIELDS = (
+    "batch_size", "sequence_length", "imagination_horizon", "actor_lr", "critic_lr", "gamma", "gae_lambda",
+)  # fmt: skip
 
 
 class RAIF(OffPolicyAlgorithm):
@@ -74,12 +90,18 @@ class RAIF(OffPolicyAlgorithm):
     :param compile_networks: ``torch.compile`` of the training update's conv encoder and decoder, IG
         chunk kernels, recurrent scans (world model and CRSPP filtering, in blocks of 4 steps),
         preference rollout, imagination and behaviour losses: the fastest configuration. The first
-        update compiles (about 2 minutes on a 2-core CPU with an empty Inductor cache, 16 s from the
-        cache); needs a C++ compiler on CPU
-    :param tune_cpu: on CPU, settings that made the update about 15 % faster: glibc ``malloc`` keeps
+        update compiles for minutes with an empty Inductor cache (docs/speed.md); needs a C++
+        compiler on CPU
+    :param tune_cpu: on CPU, settings that make the update faster (docs/speed.md): glibc ``malloc`` keeps
         freed memory for reuse (process-wide: the process keeps its peak memory) and denormal floats
         flush to zero during the update steps (see :mod:`sb3_raif.common.performance`)
-    :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer`)
+    :param max_nonfinite_updates: an update whose loss, a loss term or a gradient is nan or inf takes
+        no optimiser step (the world model, CRSPP and IG ensemble are checked before any of them
+        steps, actor and critic before theirs) and warns with the offending terms; this many such
+        updates in a row stop training with a ``RuntimeError``, the parameters left at the last
+        good update
+    :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer` with the
+        positive buffer, :class:`SequenceReplayBuffer` without it)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
     :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
     :param stats_window_size: episodes averaged in the rollout logs
@@ -125,6 +147,7 @@ class RAIF(OffPolicyAlgorithm):
         fused_kernels: bool = True,
         compile_networks: bool = False,
         tune_cpu: bool = True,
+        max_nonfinite_updates: int = 10,
         replay_buffer_class: type[SequenceReplayBuffer] | None = None,
         replay_buffer_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -145,7 +168,9 @@ class RAIF(OffPolicyAlgorithm):
             gamma=gamma,
             train_freq=(1, "step"),
             gradient_steps=-1,
-            replay_buffer_class=replay_buffer_class or DualSequenceReplayBuffer,
+            # A switched-off M+ is not built: the plain buffer then (no second ring, no memory).
+            replay_buffer_class=replay_buffer_class
+            or (DualSequenceReplayBuffer if use_positive_buffer else SequenceReplayBuffer),
             replay_buffer_kwargs=replay_buffer_kwargs,
             policy_kwargs=policy_kwargs,
             stats_window_size=stats_window_size,
@@ -184,6 +209,9 @@ class RAIF(OffPolicyAlgorithm):
         self.fused_kernels = fused_kernels
         self.compile_networks = compile_networks
         self.tune_cpu = tune_cpu
+        if max_nonfinite_updates < 1:
+            raise ValueError(f"max_nonfinite_updates must be >= 1, got {max_nonfinite_updates}")
+        self.max_nonfinite_updates = int(max_nonfinite_updates)
         self._requested_batch_size = batch_size
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
@@ -195,21 +223,67 @@ class RAIF(OffPolicyAlgorithm):
 
     # ----------------------------------------------------------------- setup
     def _resolve_preset(self) -> Preset:
-        # Constructor arguments win over the preset's values; policy_kwargs may override any field.
+        """The preset with this RAIF's arguments applied: one source per value.
+
+        Fields that are RAIF arguments (SB3's names: ``batch_size``, ``gamma``, ...) come from the
+        constructor only; ``policy_kwargs`` may set every other field.
+        """
         overrides = {k: v for k, v in self.policy_kwargs.items() if k in _PRESET_FIELDS}
+        clash = sorted(set(overrides) & set(_CONSTRUCTOR_FIELDS))
+        if clash:
+            raise ValueError(
+                f"{clash} are RAIF arguments, not policy_kwargs: pass RAIF({clash[0]}=...) instead"
+            )
         for name, value in (
             ("batch_size", self._requested_batch_size),
             ("sequence_length", self.sequence_length),
             ("imagination_horizon", self.imagination_horizon),
             ("actor_lr", self.actor_lr),
             ("critic_lr", self.critic_lr),
-            ("discount", self.gamma),
-            ("return_lambda", self.gae_lambda),
-            ("train_ratio", self.train_ratio),
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
         ):
             if value is not None:
                 overrides[name] = value
         return get_preset(self.preset, **overrides)
+
+    def _check_policy_kwargs(self) -> None:
+        """Every ``policy_kwargs`` key is a preset field or a policy argument (else: which are)."""
+        accepted = set(_PRESET_FIELDS) | set(inspect.signature(RAIFPolicy.__init__).parameters)
+        accepted -= {"self", "observation_space", "action_space", "lr_schedule", "preset_overrides"}
+        unknown = sorted(set(self.policy_kwargs) - accepted)
+        if unknown:
+            raise ValueError(
+                f"unknown policy_kwargs {unknown}; accepted: the preset fields "
+                f"({', '.join(sorted(_PRESET_FIELDS - set(_CONSTRUCTOR_FIELDS)))}) and the policy "
+                "arguments optimizer_class, optimizer_kwargs"
+            )
+
+    def _check_sequence_length(self) -> None:
+        """A window of ``sequence_length`` rows must fit the per-env capacity of M (and of M+)."""
+        per_env = self.buffer_size // self.n_envs
+        if self.sequence_length > per_env:
+            raise ValueError(
+                f"sequence_length={self.sequence_length} is longer than an env's share of the replay "
+                f"buffer ({self.buffer_size} rows // {self.n_envs} envs = {per_env}): no window could "
+                "ever be sampled; raise buffer_size or lower sequence_length"
+            )
+        positive = self.replay_buffer_kwargs.get("positive_buffer_size") or max(self.buffer_size // 4, 1)
+        if self.use_positive_buffer and self.sequence_length > positive:
+            raise ValueError(
+                f"sequence_length={self.sequence_length} is longer than the positive buffer M+ "
+                f"({positive} rows): M+ could never be sampled; raise buffer_size or "
+                "replay_buffer_kwargs['positive_buffer_size']"
+            )
+        limit = _time_limit(self.env)
+        if limit is not None and self.sequence_length > limit + 1:
+            warnings.warn(
+                f"sequence_length={self.sequence_length} is longer than an episode can fill ({limit} "
+                f"steps + the first observation = {limit + 1} rows): every window spans an episode "
+                "start (the world model resets there, so this is allowed, but most of each window "
+                "is another episode)",
+                stacklevel=3,
+            )
 
     def _setup_model(self) -> None:
         config = self._resolve_preset()
@@ -217,11 +291,15 @@ class RAIF(OffPolicyAlgorithm):
         self.batch_size = config.batch_size
         self.sequence_length = config.sequence_length
         self.imagination_horizon = config.imagination_horizon
+        # A clear error for an unsupported space before SB3's buffer code meets it.
+        observation_shapes_from_space(self.observation_space)
+        self._check_sequence_length()
         if self.learning_starts < self.sequence_length:
             raise ValueError(
                 f"learning_starts ({self.learning_starts}) must be at least sequence_length "
                 f"({self.sequence_length}): the first update needs one full sequence in the buffer"
             )
+        self._check_policy_kwargs()
         # The policy gets the resolved preset; the remaining policy_kwargs are its own arguments.
         self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in _PRESET_FIELDS}
         self.policy_kwargs.update(
@@ -241,9 +319,25 @@ class RAIF(OffPolicyAlgorithm):
                 "use_positive_buffer=True needs a DualSequenceReplayBuffer (or subclass) as "
                 f"replay_buffer_class, got {self.replay_buffer_class.__name__}"
             )
+        if not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
+            # The plain buffer gets the per-row labels the dual buffer always registers (seed data
+            # and the self-revision write them, whatever parts are on).
+            kwargs = dict(self.replay_buffer_kwargs)
+            extras = kwargs.get("extra_keys", ())
+            extras = dict(extras) if isinstance(extras, dict) else dict.fromkeys(extras, 0.0)
+            kwargs["extra_keys"] = {**dict.fromkeys(RAIF_EXTRA_KEYS, 0.0), **extras}
+            kwargs["info_keys"] = tuple(dict.fromkeys(("is_success", *kwargs.get("info_keys", ()))))
+            self.replay_buffer_kwargs = kwargs
         super()._setup_model()
         self.policy.flush_denormals = tune
+        #: updates over the whole run: the M / M+ alternation and the logs count these
         self._n_updates_done = getattr(self, "_n_updates_done", 0)
+        #: updates skipped for non-finite values, over the run and in a row
+        self._skipped_updates = getattr(self, "_skipped_updates", 0)
+        self._consecutive_skips = getattr(self, "_consecutive_skips", 0)
+        self.max_nonfinite_updates = getattr(self, "max_nonfinite_updates", 10)
+        #: updates since the train-ratio schedule started (the last learn(reset_num_timesteps=True))
+        self._schedule_updates = getattr(self, "_schedule_updates", self._n_updates_done)
 
     def load_expert_data(self, dataset: str) -> dict[str, int]:
         """Put the episodes of a seed dataset into the replay buffer(s).
@@ -256,7 +350,7 @@ class RAIF(OffPolicyAlgorithm):
         :return: counts: ``episodes``, ``successful``, ``steps``
         :raises ValueError: the dataset's spaces do not match the env's (the message names the mismatch)
         """
-        from sb3_raif.experts.dataset import load_episodes
+        from sb3_raif.common.datasets import episode_rows, load_episodes
 
         env_space = self.observation_space
         if isinstance(self.env, VecTransposeImage):
@@ -264,7 +358,8 @@ class RAIF(OffPolicyAlgorithm):
         episodes = load_episodes(dataset, observation_space=env_space, action_space=self.action_space)
         counts = {"episodes": 0, "successful": 0, "steps": 0}
         for episode in episodes:
-            rows = self.replay_buffer.add_episode(self._episode_rows(episode), env_index=0)
+            row_format = episode_rows(episode, self.observation_space, self.action_space)
+            rows = self.replay_buffer.add_episode(row_format, env_index=0)
             success = label_episode(
                 self.replay_buffer, 0, rows, alpha=self.success_discount, beta=self.failure_decay
             )
@@ -279,36 +374,6 @@ class RAIF(OffPolicyAlgorithm):
                 f"{counts['steps']} steps"
             )
         return counts
-
-    def _episode_rows(self, episode: dict[str, Any]) -> dict[str, Any]:
-        """A dataset episode (``L`` steps, ``L + 1`` observations) in the buffer's row format."""
-        length = len(episode["actions"])
-        obs = episode["observations"]
-        if isinstance(self.env, VecTransposeImage):
-            # The buffer holds what the (transposed) VecEnv gives: CHW images.
-            if isinstance(obs, dict):
-                obs = {k: self._to_chw(k, v) for k, v in obs.items()}
-            else:
-                obs = self._to_chw(None, obs)
-        actions = np.asarray(episode["actions"], dtype=np.float32).reshape(length, -1)
-        scaled = np.clip(self.policy.scale_action(actions), -1.0, 1.0)
-        row_action = np.concatenate([np.zeros((1, scaled.shape[1]), np.float32), scaled])
-        terminal = np.zeros(length + 1, bool)
-        terminal[-1] = bool(episode["terminations"][-1]) if length else False
-        return {
-            "obs": obs,
-            "action": row_action,
-            "reward": np.concatenate([[0.0], np.asarray(episode["rewards"], np.float32)]),
-            "is_terminal": terminal,
-            "is_expert": np.append(np.asarray(episode["is_expert"], np.float32), 0.0),
-            "is_success": np.concatenate([[0.0], np.asarray(episode["is_success"], np.float32)]),
-        }
-
-    def _to_chw(self, key: str | None, images: np.ndarray) -> np.ndarray:
-        space = self.observation_space[key] if key is not None else self.observation_space
-        if images.ndim == 4 and images.shape[1:] != space.shape:
-            return np.ascontiguousarray(images.transpose(0, 3, 1, 2))
-        return images
 
     def _excluded_save_params(self) -> list[str]:
         return [
@@ -428,12 +493,16 @@ class RAIF(OffPolicyAlgorithm):
 
     # -------------------------------------------------------------- training
     def _updates_due(self) -> int:
-        """Updates owed by the train ratio: one per ``B * T / train_ratio`` env steps from learning_starts."""
+        """Updates owed by the train ratio: one per ``B * T / train_ratio`` env steps from learning_starts.
+
+        Counted against the updates of the current schedule, which ``learn(reset_num_timesteps=True)``
+        restarts together with SB3's ``num_timesteps`` (``False`` continues both).
+        """
         steps = self.num_timesteps - self.learning_starts
         if steps < 0:
             return 0
         owed = int(steps * self.train_ratio / (self.batch_size * self.sequence_length)) + 1
-        return max(0, owed - self._n_updates_done)
+        return max(0, owed - self._schedule_updates)
 
     def _sample_batch(self):
         """The batch of the next update: alternately from M and M+ (once M+ holds B x T rows)."""
@@ -458,14 +527,9 @@ class RAIF(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.policy.world_model_optimizer])
         for _ in range(due):
-            samples, positive = self._sample_batch()
-            if self.use_positive_buffer:
-                self.logger.record_mean("train/positive_fraction", float(positive))
-            post, metrics = self.policy.train_world_model(samples)
-            assert self.imagination_callback is not None, "learn() installs the imagination callback"
-            metrics.update(self.imagination_callback.on_imagination(post, samples))
-            self.policy.behavior.critic.update_slow()
+            metrics = self._update()
             self._n_updates_done += 1
+            self._schedule_updates += 1
             for key, value in metrics.items():
                 # nan marks "not measured in this batch" (e.g. no rho < 0 step): leave it out of the mean.
                 if np.isfinite(value):
@@ -473,10 +537,70 @@ class RAIF(OffPolicyAlgorithm):
         self._n_updates += due
         if self.use_positive_buffer:
             self.logger.record("train/positive_buffer_rows", self.replay_buffer.positive.size())
-        replayed = self._n_updates_done * self.batch_size * self.sequence_length
+        replayed = self._schedule_updates * self.batch_size * self.sequence_length
         self.logger.record("train/n_updates", self._n_updates_done, exclude="tensorboard")
         self.logger.record("train/train_ratio", replayed / max(1, self.num_timesteps - self.learning_starts))
+        self.logger.record("train/skipped_updates", self._skipped_updates)
         self.policy.set_training_mode(False)
+
+    def _update(self) -> dict[str, float]:
+        """One update (Algorithm 2): a ``B x T`` batch, the world-model step (world model, CRSPP, IG
+        ensemble; eq. 4, 5, 12), the imagination callback (actor and critic on imagined rollouts;
+        eq. 6-10), then the slow critic. A non-finite loss, term or gradient skips the steps it
+        would poison (:meth:`_skip_nonfinite`)."""
+        samples, positive = self._sample_batch()
+        metrics: dict[str, float] = {}
+        if self.use_positive_buffer:
+            metrics["train/positive_fraction"] = float(positive)
+        post, model_metrics = self.policy.train_world_model(samples)
+        metrics.update(model_metrics)
+        if self.policy.skipped_terms:
+            return self._skip_nonfinite(self.policy.skipped_terms, metrics)
+        assert self.imagination_callback is not None, "learn() installs the imagination callback"
+        metrics.update(self.imagination_callback.on_imagination(post, samples))
+        if self.policy.skipped_terms:
+            return self._skip_nonfinite(self.policy.skipped_terms, metrics)
+        self.policy.behavior.critic.update_slow()
+        self._consecutive_skips = 0
+        return metrics
+
+    def _skip_nonfinite(self, terms: list[str], metrics: dict[str, float]) -> dict[str, float]:
+        """Count and report an update whose optimiser steps were skipped for non-finite ``terms``.
+
+        :raises RuntimeError: after ``max_nonfinite_updates`` such updates in a row; the parameters
+            are those of the last good update
+        """
+        self._skipped_updates += 1
+        self._consecutive_skips += 1
+        values = ", ".join(f"{k}={metrics[k]}" for k in terms)
+        message = f"update {self._n_updates_done} skipped: non-finite {values}"
+        self.logger.record("train/last_skipped", message, exclude=("tensorboard", "csv"))
+        warnings.warn(message, NonFiniteUpdateWarning, stacklevel=3)
+        if self._consecutive_skips >= self.max_nonfinite_updates:
+            raise RuntimeError(
+                f"{self._consecutive_skips} updates in a row had non-finite losses or gradients "
+                f"(last: {values}); training stopped with the parameters of the last good update. "
+                "Check the observations and rewards for nan/inf, or lower the learning rates "
+                "(max_nonfinite_updates sets how many are tolerated)"
+            )
+        return {}
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        if reset_num_timesteps:
+            self._schedule_updates = 0  # the train ratio counts from this learn()'s first step
+        if (reset_num_timesteps or self._last_obs is None) and self.replay_buffer is not None:
+            # SB3 resets the env now: close the episodes the buffer holds open, so the next step
+            # starts new ones (a window never runs across the reset without is_first).
+            self.replay_buffer.truncate_last_trajectory()
+            self._latent_state = None
+        return super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
 
     def learn(
         self: SelfRAIF,
@@ -496,22 +620,84 @@ class RAIF(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    # ------------------------------------------------------------------ saving
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """SB3's ``save``, atomic for a path: written to a temporary file, then renamed over ``path``.
+
+        A save that is killed midway leaves the previous file intact.
+        """
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude, include)
+            return
+        with atomic_path(path, "zip") as tmp:
+            super().save(tmp, exclude, include)
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        """SB3's ``save_replay_buffer`` (a pickle, M+ included), atomic for a path as :meth:`save`."""
+        assert self.replay_buffer is not None, "The replay buffer is not defined"
+        if isinstance(path, io.BufferedIOBase):
+            save_to_pkl(path, self.replay_buffer, self.verbose)
+            return
+        with atomic_path(path, "pkl") as tmp:
+            save_to_pkl(tmp, self.replay_buffer, self.verbose)
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfRAIF],
+        path: str | pathlib.Path | io.BufferedIOBase,
+        env: GymEnv | None = None,
+        device: th.device | str = "auto",
+        custom_objects: dict[str, Any] | None = None,
+        print_system_info: bool = False,
+        force_reset: bool = True,
+        **kwargs: Any,
+    ) -> SelfRAIF:
+        """SB3's ``load``; a missing, truncated or corrupted file gets an error naming the file.
+
+        :raises FileNotFoundError: no file at ``path`` (nor ``path.zip``)
+        :raises ValueError: the file is not a complete model zip (see
+            :func:`~sb3_raif.common.atomic.check_model_zip`)
+        """
+        if not isinstance(path, io.BufferedIOBase):
+            path = check_model_zip(path)
+        return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
+
     def load_replay_buffer(
         self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True
     ) -> None:
         """Load a replay buffer saved by :meth:`save_replay_buffer`.
 
+        The loaded buffer replaces the current one, which is then freed (repeated resumes do not add
+        up); a file that cannot be read leaves the current one in place.
+
         :param path: the pickle file
         :param truncate_last_traj: close the episodes that were running when it was saved (the next
             step then starts new ones); ``False`` continues them
+        :raises ValueError: the file is truncated or not a pickled replay buffer
         """
-        buffer = load_from_pkl(path, self.verbose)
+        try:
+            buffer = load_from_pkl(path, self.verbose)
+        except (EOFError, pickle.UnpicklingError, ValueError, AttributeError, ImportError) as error:
+            raise ValueError(
+                f"{path} is not a readable replay buffer: expected the pickle that save_replay_buffer() "
+                f"writes, but reading it failed with {type(error).__name__}: {error} (truncated?)"
+            ) from error
         if not isinstance(buffer, SequenceReplayBuffer):
             raise TypeError(f"expected a pickled SequenceReplayBuffer at {path}, got {type(buffer).__name__}")
         if truncate_last_traj:
             buffer.truncate_last_trajectory()
         buffer.device = self.device
         self.replay_buffer = buffer
+        # The callbacks of the last learn() keep SB3's collect_rollouts locals, which hold the old
+        # buffer: drop them, so it is freed now and not at the next learn().
+        for kept in (self.imagination_callback, self.self_revision_callback):
+            if kept is not None:
+                kept.locals = {}
 
 
 def _find_callback(callback: BaseCallback, cls: type) -> Any:
@@ -525,4 +711,17 @@ def _find_callback(callback: BaseCallback, cls: type) -> Any:
     return None
 
 
-__all__ = ["RAIF"]
+__all__ = ["RAIF", "NonFiniteUpdateWarning"]
+
+
+def _time_limit(env: Any) -> int | None:
+    """The episode step limit of a (vectorised) env's first env, where its spec gives one."""
+    if env is None:
+        return None
+    try:
+        specs = env.get_attr("spec", indices=[0])
+    except (AttributeError, TypeError):
+        return None
+    spec = specs[0] if specs else None
+    limit = getattr(spec, "max_episode_steps", None)
+    return int(limit) if limit else None

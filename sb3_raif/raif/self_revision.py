@@ -1,7 +1,8 @@
 """Prior self-revision (appendix C, Algorithm 1 of the paper): preference rates of one episode.
 
-Pure numpy (no torch): it runs in the episode-end callback, before the episode enters the
-replay buffers.
+Pure numpy (no torch): :func:`preference_rates` computes the rates of one episode and
+:func:`label_episode` writes them into the episode's buffer rows when it ends (the episode-end
+callback and the seed-data loader call it).
 
 Indexing. An episode of T env steps has observations ``o_0 .. o_{T-1}`` on which actions
 ``a_0 .. a_{T-1}`` were taken; ``is_expert[t]`` flags ``a_t`` and ``is_success[t]`` is the
@@ -13,23 +14,24 @@ Indexing. An episode of T env steps has observations ``o_0 .. o_{T-1}`` on which
   positive rate of ``a_{t-1}`` lands on ``o_t``, the state it reached, and ``rho[0] = 0``
   (Algorithm 1: "first state is neutral").
 
-Expert steps and the negative part (why no expert mask is applied). DESIGN.md section 3 says the
-negative rate applies "only in failed episodes and non-expert steps". Algorithm 1 has the line
+Expert steps and the negative part (why no expert mask is applied). Algorithm 1 has the line
 ``m^- <- m^- * (1 - p)`` ("no negative rate in expert steps"), but its first line already
 replaced ``p`` by ``p * k``. In a failed episode ``k = 0``, so ``p * k = 0`` and ``(1 - p) = 1``
 for every step; in a successful episode ``m^-`` is zeroed anyway by ``(1 - k)``. The expert mask
-is therefore a no-op in Algorithm 1 as written: expert steps of a failed episode do get the
-negative rate. We follow Algorithm 1 (and the formula this module was specified with) and apply
-no separate expert mask. Algorithm 1 also clips ``rho`` to ``[0, 1]``, which would erase the
-negative part its own text asks for; we clip to ``[-1, 1]`` (the range stated in appendix C).
+is therefore a no-op in Algorithm 1 as written (and in the authors' code): expert steps of a
+failed episode do get the negative rate. We follow Algorithm 1 and apply no separate expert mask.
+Algorithm 1 also clips ``rho`` to ``[0, 1]``, which would erase the negative part its own text
+asks for; we clip to ``[-1, 1]``, the range stated in appendix C and used by the authors' code.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["preference_rates"]
+__all__ = ["label_episode", "preference_rates"]
 
 
 def _as_flags(x: npt.ArrayLike, name: str) -> np.ndarray:
@@ -58,7 +60,10 @@ def preference_rates(
       ``m+[t] = max(alpha * m+[t+1], d[t])``, set to 0 when below ``eps`` (cuts the decaying tail);
     * ``refresh_weight[t] = clip(p[t] * k + m+[t], 0, 1)`` (expert actions of successful episodes
       count fully);
-    * ``neg[t] = -beta ** (T - 1 - t)`` if ``k`` is false, else 0 (decays back from the end);
+    * ``neg[t] = -beta ** (T - t)`` if ``k`` is false, else 0: Algorithm 1's negative carry starts
+      at ``-1`` on the episode's final observation ``o_T`` (which :func:`label_episode
+      <sb3_raif.raif.self_revision.label_episode>` stores) and decays by ``beta`` per step back,
+      so ``o_{T-1}`` gets ``-beta``;
     * ``rho[0] = 0`` and ``rho[t] = clip(refresh_weight[t - 1] + neg[t], -1, 1)`` for ``t >= 1``.
 
     :param is_expert: ``(T,)`` bool, the action of step t came from the expert.
@@ -97,9 +102,50 @@ def preference_rates(
         m_pos[t] = carry
     refresh = np.clip(pk + m_pos, 0.0, 1.0)
 
-    # Negative part: -1 at the last step, times beta per step backwards; failed episodes only.
-    neg = -(beta ** np.arange(T - 1, -1, -1, dtype=np.float64)) * (1.0 - k)
+    # Negative part: -1 on the final observation o_T (not in these T rows), times beta per step
+    # backwards, so o_t gets -beta ** (T - t); failed episodes only.
+    neg = -(beta ** np.arange(T, 0, -1, dtype=np.float64)) * (1.0 - k)
 
     rho = np.zeros(T, np.float64)
     rho[1:] = np.clip(refresh[:-1] + neg[1:], -1.0, 1.0)
     return rho.astype(np.float32), refresh.astype(np.float32)
+
+
+def label_episode(
+    buffer: Any,
+    env_index: int,
+    rows: np.ndarray,
+    alpha: float = 0.4,
+    beta: float = 0.3,
+    eps: float = 1e-3,
+) -> bool:
+    """Write the self-revision labels of one stored episode into its rows; return whether it succeeded.
+
+    The episode's ``T + 1`` rows hold observations ``o_0 .. o_T`` and the ``T`` actions between
+    them: ``is_expert`` sits on the row where the action was taken, ``is_success`` on the row the
+    step reached. :func:`preference_rates` gives ``rho`` for ``o_0 .. o_{T-1}`` and a refresh weight
+    per action; the final observation ``o_T`` is where Algorithm 1 starts both carries:
+    ``rho_T = refresh_weight[T-1]`` in a successful episode (the goal state itself is preferred)
+    and ``-1`` in a failed one (``o_{T-1}`` then has ``-beta``). No action is taken at ``o_T``, so
+    its refresh weight is 0.
+
+    :param buffer: any buffer with ``get_extra(env_index, rows, key)`` and
+        ``set_extra(env_index, rows, key, values)`` over the extras ``rho``, ``refresh_weight``,
+        ``is_expert`` and ``is_success``
+    :param env_index: the env whose ring holds the episode
+    :param rows: its ring rows, oldest first
+    :param alpha: success discount (0.4)
+    :param beta: failure decay (0.3)
+    :param eps: positive-carry cut (1e-3)
+    :return: True when the episode has a success step
+    """
+    if len(rows) < 2:
+        return False
+    is_success = buffer.get_extra(env_index, rows[1:], "is_success") > 0.5
+    is_expert = buffer.get_extra(env_index, rows[:-1], "is_expert") > 0.5
+    rho, weight = preference_rates(is_expert, is_success, alpha=alpha, beta=beta, eps=eps)
+    success = bool(is_success.any())
+    final_rho = weight[-1] if success else -1.0
+    buffer.set_extra(env_index, rows, "rho", np.append(rho, final_rho))
+    buffer.set_extra(env_index, rows, "refresh_weight", np.append(weight, 0.0))
+    return success

@@ -167,10 +167,8 @@ def sample_onehot(dist: OneHotDist) -> torch.Tensor:
 # ----------------------------------------------------------------------------------------------
 # RSSM
 # ----------------------------------------------------------------------------------------------
-#: Steps of the filtering scan per ``torch.compile`` graph (``compile_networks``). Measured on the
-#: 2-core CPU, RSSM observe forward + backward at 16 x 64: eager 83 ms; one step per graph 68 ms;
-#: blocks of 4 steps 51 ms (25 s to compile); of 8 steps 42 ms (47 s); all 64 steps as one graph
-#: 45 ms (5 minutes to compile).
+#: Steps of the filtering scan per ``torch.compile`` graph (``compile_networks``): longer blocks run
+#: faster but take much longer to compile; 4 was the best trade (docs/speed.md has the numbers).
 FILTER_BLOCK = 4
 
 
@@ -595,7 +593,7 @@ class RSSM(LatentStateModel):
 # world model
 # ----------------------------------------------------------------------------------------------
 class WorldModel(CompiledMethods, nn.Module):
-    """Encoder, RSSM, decoder, reward and continue heads (eq. 3-4; DESIGN section 3).
+    """Encoder, RSSM, decoder, reward and continue heads (eq. 3-4 of the paper, appendix B).
 
     :param observation_shapes: ``{key: shape}``, images ``(C, H, W)`` (uint8 data), vectors
         ``(n,)``; see :func:`observation_shapes_from_space`.
@@ -731,7 +729,8 @@ class WorldModel(CompiledMethods, nn.Module):
     ) -> tuple[torch.Tensor, State, dict[str, float]]:
         """World-model loss of one ``B x T`` batch (eq. 4 with KL balancing, appendix B).
 
-        Per step: image MSE (summed over channels and pixels, images in ``[-1, 1]``), vector
+        Per step: image MSE (summed over channels and pixels, in ``[0, 1]`` pixel units as the
+        authors' loss, although the decoder predicts ``[-1, 1]`` images), vector
         symlog MSE (summed over dims), reward two-hot NLL, continue BCE, and the balanced KL;
         each averaged over ``B x T`` and weighted by the preset's scales.
 
@@ -765,8 +764,9 @@ class WorldModel(CompiledMethods, nn.Module):
                 pred = decode_images(feat.reshape(-1, feat.shape[-1]))
             assert pred is not None
             pred = pred.float()
-            # sum over channels and pixels, mean over the B*T images (one fused kernel)
-            image_loss = F.mse_loss(pred, images, reduction="sum") / images.shape[0]
+            # Sum over channels and pixels, mean over the B*T images (one fused kernel), in [0, 1]
+            # pixel units as the authors' targets: the [-1, 1] squared error is 4x that.
+            image_loss = F.mse_loss(pred, images, reduction="sum") * (0.25 / images.shape[0])
             terms["image_loss"] = image_loss
             loss = loss + p.image_loss_scale * image_loss
         if vectors is not None:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-__all__ = ["check_spaces", "list_datasets", "load_episodes", "open_dataset"]
+__all__ = ["check_spaces", "episode_rows", "list_datasets", "load_episodes", "open_dataset"]
 
 
 def list_datasets() -> list[str]:
@@ -224,3 +224,48 @@ def load_episodes(
             episode["states"] = np.asarray(infos["state"])
         episodes.append(episode)
     return episodes
+
+
+def _to_layout(images: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """HWC frames ``(N, H, W, C)`` as the buffer stores them: CHW when its space is ``(C, H, W)``."""
+    if images.ndim == 4 and images.shape[1:] != tuple(shape):
+        return np.ascontiguousarray(images.transpose(0, 3, 1, 2))
+    return images
+
+
+def episode_rows(
+    episode: dict[str, Any], observation_space: spaces.Space, action_space: spaces.Box
+) -> dict[str, Any]:
+    """A dataset episode (``L`` steps, ``L + 1`` observations) in the replay buffer's row format.
+
+    The one place that reshapes seed data into rows (DreamerV3's row format, as
+    :meth:`~sb3_raif.common.buffers.SequenceReplayBuffer.add_episode` takes it): row ``t`` holds
+    observation ``o_t``, the action that led to it (zero on row 0, the others scaled from
+    ``action_space``'s bounds to ``[-1, 1]`` as SB3 scales actions), the reward received on arriving,
+    ``is_terminal`` on the last row of a terminated episode, ``is_expert`` on the row where the
+    action was taken and ``is_success`` on the row the step reached.
+
+    :param episode: one episode of :func:`load_episodes`
+    :param observation_space: the buffer's observation space (images are transposed to CHW when it
+        is, as SB3's ``VecTransposeImage`` gives them)
+    :param action_space: the env's Box action space
+    """
+    length = len(episode["actions"])
+    obs = episode["observations"]
+    if isinstance(obs, dict):
+        obs = {k: _to_layout(v, observation_space[k].shape) for k, v in obs.items()}
+    else:
+        obs = _to_layout(obs, observation_space.shape)
+    actions = np.asarray(episode["actions"], dtype=np.float32).reshape(length, -1)
+    low, high = action_space.low, action_space.high
+    scaled = np.clip(2.0 * ((actions - low) / (high - low)) - 1.0, -1.0, 1.0)
+    terminal = np.zeros(length + 1, bool)
+    terminal[-1] = bool(episode["terminations"][-1]) if length else False
+    return {
+        "obs": obs,
+        "action": np.concatenate([np.zeros((1, scaled.shape[1]), np.float32), scaled]),
+        "reward": np.concatenate([[0.0], np.asarray(episode["rewards"], np.float32)]),
+        "is_terminal": terminal,
+        "is_expert": np.append(np.asarray(episode["is_expert"], np.float32), 0.0),
+        "is_success": np.concatenate([[0.0], np.asarray(episode["is_success"], np.float32)]),
+    }

@@ -16,11 +16,10 @@ from __future__ import annotations
 
 from typing import Any
 
-import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_raif.raif.self_revision import preference_rates
+from sb3_raif.raif.self_revision import label_episode
 
 
 class ImaginationCallback(BaseCallback):
@@ -63,41 +62,6 @@ class ImaginationCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         return True
-
-
-def label_episode(
-    buffer: Any,
-    env_index: int,
-    rows: np.ndarray,
-    alpha: float = 0.4,
-    beta: float = 0.3,
-    eps: float = 1e-3,
-) -> bool:
-    """Write the self-revision labels of one stored episode into its rows; return whether it succeeded.
-
-    The episode's ``L + 1`` rows hold observations ``o_0 .. o_L`` and the ``L`` actions between them:
-    ``is_expert`` sits on the row where the action was taken, ``is_success`` on the row the step
-    reached. :func:`~sb3_raif.raif.self_revision.preference_rates` gives ``rho`` for ``o_0 .. o_{L-1}``
-    and a refresh weight per action; the final observation ``o_L`` gets the same rule one step further:
-    ``rho_L = refresh_weight[L-1]`` in a successful episode (the goal state itself is preferred) and
-    ``-1`` in a failed one (the negative rate ``-beta**(L-1-t)`` clipped at ``t = L``). No action is taken
-    at ``o_L``, so its refresh weight is 0.
-
-    :param buffer: a buffer with ``rho``, ``refresh_weight``, ``is_expert`` and ``is_success`` extras
-    :param env_index: the env whose ring holds the episode
-    :param rows: its ring rows, oldest first
-    :return: True when the episode has a success step
-    """
-    if len(rows) < 2:
-        return False
-    is_success = buffer.get_extra(env_index, rows[1:], "is_success") > 0.5
-    is_expert = buffer.get_extra(env_index, rows[:-1], "is_expert") > 0.5
-    rho, weight = preference_rates(is_expert, is_success, alpha=alpha, beta=beta, eps=eps)
-    success = bool(is_success.any())
-    final_rho = weight[-1] if success else -1.0
-    buffer.set_extra(env_index, rows, "rho", np.append(rho, final_rho))
-    buffer.set_extra(env_index, rows, "refresh_weight", np.append(weight, 0.0))
-    return success
 
 
 class SelfRevisionCallback(BaseCallback):

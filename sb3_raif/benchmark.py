@@ -1,0 +1,199 @@
+"""Multi-run benchmarks on Ray: every (algorithm, env, seed) a Ray task running the zoo's training.
+
+Usage::
+
+    python -m sb3_raif.benchmark --algos raif,dreamer,ppo,sac --envs sb3_raif/PixelMountainCar-v0 \\
+        --seeds 3 --steps 20000 --out results/mc [--address ray://head:10001] \\
+        [--cpus-per-run 1] [--gpus-per-run 0] [-params key:value ...]
+    python -m sb3_raif.report results/mc --out docs/results
+
+Without ``--address`` Ray starts inside this process's machine (its embedded default); with one it
+joins that cluster (``auto`` for the local cluster of ``ray start``). Each run is
+:func:`sb3_raif.zoo.runner.run` in ``<out>/<algo>/<env name>_<seed>/`` (rl-zoo3's layout): a finished
+run (its ``done.json``) is skipped on rerun, an interrupted one resumes from its newest checkpoint,
+and a failed run is retried once (Ray's task retry, which resumes too) and reported while the others
+go on. One line of progress per finished run. The seed data of every env is made once, before the
+runs start (so parallel runs never record it twice).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from typing import Any
+
+__all__ = ["main", "run_benchmark"]
+
+
+def _run_remote(spec: dict[str, Any]) -> dict[str, Any]:
+    from sb3_raif.zoo.runner import run
+
+    return run(**spec)
+
+
+def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list[dict[str, Any]]:
+    return [
+        dict(
+            algo=algo,
+            env_id=env_id,
+            seed=seed,
+            steps=steps,
+            log_folder=os.path.abspath(out),
+            hyperparams=dict(hyperparams.get(algo, {}), **hyperparams.get("*", {})),
+            checkpoint_freq=checkpoint_freq,
+        )
+        for env_id in envs
+        for algo in algos
+        for seed in range(seeds)
+    ]
+
+
+def _prepare_seed_data(algos: list[str], envs: list[str], hyperparams: dict) -> None:
+    """Make the seed data the runs' hyperparameters name, once per dataset, before the runs start."""
+    import yaml
+
+    from sb3_raif.experts.seed_data import ensure_seed_data
+    from sb3_raif.zoo import hyperparams_file
+
+    for algo in algos:
+        blocks = yaml.load(hyperparams_file(algo).read_text(), Loader=yaml.UnsafeLoader) or {}
+        for env_id in envs:
+            block = blocks.get(env_id, blocks.get("default", {})) or {}
+            dataset = {**block, **hyperparams.get(algo, {}), **hyperparams.get("*", {})}.get("expert_data")
+            if dataset:
+                ensure_seed_data(env_id, dataset, progress=False)
+
+
+def run_benchmark(
+    algos: list[str],
+    envs: list[str],
+    seeds: int,
+    steps: int,
+    out: str,
+    address: str | None = None,
+    cpus_per_run: float = 1.0,
+    gpus_per_run: float = 0.0,
+    hyperparams: dict[str, dict[str, Any]] | None = None,
+    checkpoint_freq: int = 5000,
+    log=print,
+) -> list[dict[str, Any]]:
+    """Run every (algo, env, seed) as a Ray task; return one result per run (``done.json`` or error).
+
+    :param hyperparams: overrides per algorithm (``{"raif": {...}}``; key ``"*"`` for every algorithm)
+    :return: per run ``{"algo", "env_id", "seed", "status": "done"|"skipped"|"failed", ...}``
+    """
+    import ray
+
+    from sb3_raif.zoo.runner import DONE_FILE, run_dir
+
+    hyperparams = hyperparams or {}
+    specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq)
+    results: list[dict[str, Any]] = []
+    pending_specs = []
+    for spec in specs:
+        folder = run_dir(spec["log_folder"], spec["algo"], spec["env_id"], spec["seed"])
+        if (folder / DONE_FILE).exists():
+            results.append({**_key(spec), "status": "skipped"})
+            log(f"[{len(results)}/{len(specs)}] skipped {_name(spec)}: finished before ({folder})")
+        else:
+            pending_specs.append(spec)
+    if not pending_specs:
+        return results
+    _prepare_seed_data(algos, envs, hyperparams)
+    # A loaded machine (the 2-core CPU with runs on it) can take longer than Ray's 30 s to start its
+    # raylet; and no usage-stats reporting from inside a benchmark.
+    os.environ.setdefault("RAY_raylet_start_wait_time_s", "120")
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    started = not ray.is_initialized()
+    if started:
+        if address:
+            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+        else:
+            ray.init(ignore_reinit_error=True, log_to_driver=False, include_dashboard=False)
+    try:
+        remote = ray.remote(_run_remote).options(
+            num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=1, retry_exceptions=True
+        )
+        futures = {remote.remote(spec): (spec, time.time()) for spec in pending_specs}
+        while futures:
+            ready, _ = ray.wait(list(futures), num_returns=1)
+            spec, begin = futures.pop(ready[0])
+            try:
+                done = ray.get(ready[0])
+                results.append({**_key(spec), "status": "done", **done})
+                extra = f", resumed at {done['resumed_from']}" if done.get("resumed_from") else ""
+                log(
+                    f"[{len(results)}/{len(specs)}] done {_name(spec)}: {done['num_timesteps']} steps in "
+                    f"{time.time() - begin:.0f} s{extra}"
+                )
+            except Exception as error:  # a run that failed twice: report it, the others go on
+                results.append(
+                    {**_key(spec), "status": "failed", "error": f"{type(error).__name__}: {error}"}
+                )
+                log(f"[{len(results)}/{len(specs)}] FAILED {_name(spec)} (after one retry): {error}")
+    finally:
+        if started:
+            ray.shutdown()
+    return results
+
+
+def _key(spec: dict[str, Any]) -> dict[str, Any]:
+    return {k: spec[k] for k in ("algo", "env_id", "seed")}
+
+
+def _name(spec: dict[str, Any]) -> str:
+    return f"{spec['algo']} {spec['env_id']} seed {spec['seed']}"
+
+
+def _parse_hyperparams(items: list[str] | None) -> dict[str, dict[str, Any]]:
+    """``-params [algo.]key:value ...`` (rl-zoo3's syntax, evaluated the same way) per algorithm."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items or []:
+        key, _, value = item.partition(":")
+        algo, _, name = key.rpartition(".")
+        out.setdefault(algo or "*", {})[name] = eval(value)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sb3_raif.benchmark", description=__doc__.split("\n")[0])
+    parser.add_argument("--algos", required=True, help="comma-separated: raif,dreamer,ppo,sac,...")
+    parser.add_argument("--envs", required=True, help="comma-separated env ids")
+    parser.add_argument("--seeds", type=int, default=1, help="seeds 0 .. N-1 per (algo, env)")
+    parser.add_argument("--steps", type=int, required=True, help="env steps per run")
+    parser.add_argument("--out", required=True, help="rl-zoo3 log folder of the runs")
+    parser.add_argument("--address", default=None, help="Ray cluster to join (default: start one here)")
+    parser.add_argument("--cpus-per-run", type=float, default=1.0)
+    parser.add_argument("--gpus-per-run", type=float, default=0.0)
+    parser.add_argument("--checkpoint-freq", type=int, default=5000, help="env steps between checkpoints")
+    parser.add_argument(
+        "-params", "--hyperparams", nargs="+", default=None,
+        help="overrides, rl-zoo3 syntax; prefix algo. for one algorithm: raif.preset:\"'debug'\" n_envs:1",
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    algos = [a for a in args.algos.split(",") if a]
+    envs = [e for e in args.envs.split(",") if e]
+    import sb3_raif  # noqa: F401
+    from sb3_raif.zoo import hyperparams_file
+
+    try:
+        for algo in algos:
+            hyperparams_file(algo)
+        hyperparams = _parse_hyperparams(args.hyperparams)
+    except (FileNotFoundError, SyntaxError, NameError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    results = run_benchmark(
+        algos, envs, args.seeds, args.steps, args.out, args.address, args.cpus_per_run,
+        args.gpus_per_run, hyperparams, args.checkpoint_freq,
+    )  # fmt: skip
+    failed = [r for r in results if r["status"] == "failed"]
+    finished = len(results) - len(failed)
+    print(f"{finished} of {len(results)} runs finished; report: python -m sb3_raif.report {args.out}")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Reading rl-zoo3 log folders: the runs, their settings and their training episodes.
+
+rl-zoo3's layout is ``<log folder>/<algo>/<env name>_<n>/`` with SB3 Monitor CSVs
+(``<rank>.monitor.csv``: ``r``, ``l``, ``t`` and, with ``info_keywords=("is_success",)``, ``is_success``
+of each episode) and ``<env name>/args.yml``, ``config.yml`` (what the run was started with).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["ZooRun", "find_runs", "read_monitor_episodes"]
+
+
+@dataclass(frozen=True)
+class ZooRun:
+    """One rl-zoo3 run folder.
+
+    :param path: the folder ``<log folder>/<algo>/<env name>_<n>``
+    :param algo: the algorithm
+    :param env_id: the gymnasium id (from ``args.yml``)
+    :param seed: the run's seed (from ``args.yml``)
+    """
+
+    path: Path
+    algo: str
+    env_id: str
+    seed: int
+
+
+def _args_of(folder: Path) -> dict | None:
+    import yaml
+
+    for args_file in folder.glob("*/args.yml"):
+        with open(args_file) as handle:
+            data = yaml.load(handle, Loader=yaml.UnsafeLoader)
+        if isinstance(data, dict) and data.get("env"):
+            return data
+    return None
+
+
+def find_runs(log_folder: str | Path) -> list[ZooRun]:
+    """Every run folder with Monitor logs under an rl-zoo3 log folder, sorted by algo, env, seed."""
+    runs = []
+    for algo_dir in sorted(p for p in Path(log_folder).iterdir() if p.is_dir()):
+        for folder in sorted(algo_dir.iterdir()):
+            if not folder.is_dir() or not any(folder.glob("*monitor.csv")):
+                continue
+            args = _args_of(folder)
+            if args is None:
+                continue
+            runs.append(ZooRun(folder, algo_dir.name, str(args["env"]), int(args.get("seed") or 0)))
+    return sorted(runs, key=lambda r: (r.algo, r.env_id, r.seed))
+
+
+def _read_monitor(path: Path) -> tuple[dict, list[dict]]:
+    with open(path) as handle:
+        header = json.loads(handle.readline()[1:])
+        return header, list(csv.DictReader(handle))
+
+
+def read_monitor_episodes(folder: str | Path) -> dict[str, np.ndarray]:
+    """The run's episodes in the order they ended, as the columns ``return``, ``length``,
+    ``success``, ``env_steps`` (cumulative agent steps over all envs at each episode end) and ``time``.
+
+    A resumed run appended to its CSVs with a new clock; times are made monotonic per file before
+    the files (one per env) are merged.
+    """
+    rows: list[tuple[float, float, int, bool]] = []
+    for path in sorted(Path(folder).glob("*monitor.csv")):
+        header, records = _read_monitor(path)
+        offset, last = float(header.get("t_start", 0.0)), -np.inf
+        for record in records:
+            t = float(record["t"]) + offset
+            if t < last:  # the clock of a resumed run restarts
+                offset += last - t
+                t = last
+            last = t
+            success = str(record.get("is_success", "False")).strip().lower() in ("true", "1", "1.0")
+            rows.append((t, float(record["r"]), int(record["l"]), success))
+    rows.sort(key=lambda row: row[0])
+    times = np.array([r[0] for r in rows], dtype=np.float64)
+    lengths = np.array([r[2] for r in rows], dtype=np.int64)
+    return {
+        "return": np.array([r[1] for r in rows], dtype=np.float64),
+        "length": lengths,
+        "success": np.array([r[3] for r in rows], dtype=bool),
+        "env_steps": np.cumsum(lengths),
+        "time": times - times[0] if len(times) else times,
+    }

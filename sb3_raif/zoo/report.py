@@ -1,0 +1,273 @@
+"""The paper-style report of rl-zoo3 runs: Table 2, ``summary.json`` and learning curves.
+
+:func:`write_report` reads an rl-zoo3 log folder (``python -m sb3_raif.benchmark`` writes one; any
+rl-zoo3 ``-f`` folder works) and writes into ``out``:
+
+* ``table.md``: Table 2's layout, per env a row per agent: ACR, R-S and SR over the last ``window``
+  (100) training episodes of each seed as mean +- std over seeds (population std), the best of each
+  column in bold, with the paper's Table 2 rows and budget beside ours where it has the env;
+* ``summary.json``: env id -> agent (the algo) -> ``acr_mean``, ``acr_std``, ``rs_mean``, ``rs_std``,
+  ``sr_mean``, ``sr_std``, ``env_steps``, ``seeds``, ``first_step_sr_0.9`` (mean over seeds of the
+  env step at which the 100-episode success rate first reached 0.9; null if no seed got there) and
+  ``sr_0.9_seeds`` (how many did);
+* ``curves_<env name>.png``: success rate and return (100-episode moving averages) against env steps,
+  mean over seeds with a band of +- one std, the expert's level dashed where it is known.
+
+Runs on a state twin (``...-State-v0``: the experts' upper bound) are reported with their pixel env,
+as agent ``<algo>-state`` (shown as ``PPO (state)``).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections import OrderedDict
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_raif.common.metrics import average_cumulative_reward, relative_stability, success_rate
+from sb3_raif.common.metrics_callback import default_offset
+from sb3_raif.zoo.logs import ZooRun, find_runs, read_monitor_episodes
+
+__all__ = ["DISPLAY", "first_step_reaching", "load_paper_table", "summarize_runs", "write_report"]
+
+#: How an algorithm is named in the tables.
+DISPLAY = {"raif": "R-AIF", "dreamer": "DreamerV3-style", "ppo": "PPO", "sac": "SAC"}
+
+
+def load_paper_table() -> dict[str, Any]:
+    """The paper's Table 2 (``sb3_raif/data/paper_table2.json``)."""
+    text = resources.files("sb3_raif").joinpath("data/paper_table2.json").read_text()
+    return json.loads(text)
+
+
+def _pixel_id(env_id: str) -> str:
+    return env_id.replace("-State-v", "-v") if env_id.startswith("sb3_raif/") else env_id
+
+
+def _agent(run: ZooRun) -> str:
+    """The summary key of a run's agent: the algorithm, ``<algo>-state`` on a state twin."""
+    return f"{run.algo}-state" if run.env_id.endswith("-State-v0") else run.algo
+
+
+def _display(agent: str) -> str:
+    algo, _, state = agent.partition("-")
+    name = DISPLAY.get(algo, algo)
+    return f"{name} (state)" if state else name
+
+
+def first_step_reaching(
+    episodes: dict[str, np.ndarray], threshold: float = 0.9, window: int = 100
+) -> float | None:
+    """The env step at which the success rate over the last ``window`` episodes first reached
+    ``threshold`` (counted from the ``window``-th episode on), or None if it never did."""
+    success = np.asarray(episodes["success"], dtype=np.float64)
+    if len(success) < window:
+        return None
+    rolling = np.convolve(success, np.ones(window), mode="valid") / window  # episodes window-1 ..
+    hit = np.flatnonzero(rolling >= threshold - 1e-12)
+    return float(episodes["env_steps"][hit[0] + window - 1]) if len(hit) else None
+
+
+def _seed_metrics(run: ZooRun, episodes: dict[str, np.ndarray], window: int) -> dict[str, Any]:
+    offset = default_offset(run.env_id)
+    return {
+        "seed": run.seed,
+        "acr": average_cumulative_reward(episodes["return"], window),
+        "rs": relative_stability(episodes["return"], episodes["length"], offset, window)
+        if offset is not None
+        else float("nan"),
+        "sr": success_rate(episodes["success"], window),
+        "episodes": len(episodes["return"]),
+        "env_steps": int(episodes["env_steps"][-1]) if len(episodes["env_steps"]) else 0,
+        "first_step_sr_0.9": first_step_reaching(episodes, 0.9, window),
+    }
+
+
+def summarize_runs(runs: list[ZooRun], window: int = 100) -> OrderedDict[str, OrderedDict[str, dict]]:
+    """pixel env id -> agent (algo, ``<algo>-state``) -> the summary of its seeds (module docstring)."""
+    groups: OrderedDict[str, OrderedDict[str, list[dict]]] = OrderedDict()
+    for run in runs:
+        episodes = read_monitor_episodes(run.path)
+        if not len(episodes["return"]):
+            continue
+        groups.setdefault(_pixel_id(run.env_id), OrderedDict()).setdefault(_agent(run), []).append(
+            _seed_metrics(run, episodes, window)
+        )
+    summary: OrderedDict[str, OrderedDict[str, dict]] = OrderedDict()
+    for env_id, agents in groups.items():
+        summary[env_id] = OrderedDict()
+        for label, seeds in agents.items():
+            row: dict[str, Any] = {}
+            for key in ("acr", "rs", "sr"):
+                values = np.array([s[key] for s in seeds], dtype=np.float64)
+                row[f"{key}_mean"], row[f"{key}_std"] = float(np.mean(values)), float(np.std(values))
+            reached = [s["first_step_sr_0.9"] for s in seeds if s["first_step_sr_0.9"] is not None]
+            row["env_steps"] = int(np.mean([s["env_steps"] for s in seeds]))
+            row["seeds"] = len(seeds)
+            row["first_step_sr_0.9"] = float(np.mean(reached)) if reached else None
+            row["sr_0.9_seeds"] = len(reached)
+            row["per_seed"] = seeds
+            summary[env_id][label] = row
+    return summary
+
+
+def _cell(mean: float, std: float, digits: int, best: bool) -> str:
+    if not np.isfinite(mean):
+        return "n/a"
+    text = f"{mean:.{digits}f} ± {std:.{digits}f}"
+    return f"**{text}**" if best else text
+
+
+def _best(rows: dict[str, dict], key: str, lower: bool) -> float:
+    values = [r[f"{key}_mean"] for r in rows.values() if np.isfinite(r[f"{key}_mean"])]
+    if not values:
+        return float("nan")
+    return min(values) if lower else max(values)
+
+
+def format_table2(summary: dict[str, dict[str, dict]], paper: dict[str, Any], window: int = 100) -> str:
+    """Table 2's layout as Markdown, ours and (in italics) the paper's rows."""
+    from sb3_raif.envs.suites import suite_of
+
+    lines = []
+    for env_id, rows in summary.items():
+        suite = suite_of(env_id)
+        title = paper["results"].get(env_id, {}).get("task") or env_id
+        lines += [f"### {title} (`{env_id}`)", ""]
+        lines += [
+            "| agent | ACR | R-S | SR | env steps | seeds | first step SR >= 0.9 |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        best = {
+            "acr": _best(rows, "acr", False),
+            "rs": _best(rows, "rs", True),
+            "sr": _best(rows, "sr", False),
+        }
+        for agent, r in rows.items():
+            first = r["first_step_sr_0.9"]
+            reached = (
+                f"{first:,.0f} ({r['sr_0.9_seeds']}/{r['seeds']} seeds)" if first is not None else "never"
+            )
+            acr = _cell(r["acr_mean"], r["acr_std"], 1, r["acr_mean"] == best["acr"])
+            rs = _cell(r["rs_mean"], r["rs_std"], 2, r["rs_mean"] == best["rs"])
+            sr = _cell(r["sr_mean"], r["sr_std"], 2, r["sr_mean"] == best["sr"])
+            lines.append(
+                f"| {_display(agent)} | {acr} | {rs} | {sr} | {r['env_steps']:,} | {r['seeds']} | {reached} |"
+            )
+        published = paper["results"].get(env_id)
+        if published is not None:
+            budget = paper["env_steps"].get(env_id) or (suite.paper_steps if suite else None)
+            for key, name in paper["agents"].items():
+                if key in published:
+                    p = published[key]
+                    cells = " | ".join(f"*{p[k][0]} ± {p[k][1]}*" for k in ("acr", "rs", "sr"))
+                    lines.append(f"| *{name} (paper)* | {cells} | *{budget:,}* | *{paper['seeds']}* | |")
+        lines.append("")
+    lines.append(
+        f"Over the last {window} training episodes of each seed; mean ± std over seeds (population std). "
+        "Best of our rows in bold; R-S: lower is better. Paper rows: Table 2 of the R-AIF paper."
+    )
+    return "\n".join(lines)
+
+
+def _moving(values: np.ndarray, window: int) -> np.ndarray:
+    csum = np.concatenate([[0.0], np.cumsum(values, dtype=np.float64)])
+    idx = np.arange(1, len(values) + 1)
+    start = np.maximum(0, idx - window)
+    return (csum[idx] - csum[start]) / (idx - start)
+
+
+def _band(ax, curves: list[tuple[np.ndarray, np.ndarray]], label: str, points: int = 200) -> None:
+    curves = [(x, y) for x, y in curves if len(x)]
+    if not curves:
+        return
+    begin, end = min(x[0] for x, _ in curves), max(x[-1] for x, _ in curves)
+    grid = np.linspace(begin, end, points) if end > begin else np.array([end])
+    ys = np.array(
+        [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
+    )
+    with warnings.catch_warnings():  # grid points no seed covers
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        mean, std = np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
+    line = ax.plot(grid, mean, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
+    if len(curves) > 1:
+        ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+
+
+def expert_level(env_id: str) -> float | None:
+    """The mean return of the env's seed-data expert, where its dataset is in local storage."""
+    try:
+        from sb3_raif.common.datasets import open_dataset
+        from sb3_raif.envs.suites import dataset_id
+
+        meta = open_dataset(dataset_id(env_id)).storage.metadata.get("sb3_raif", {})
+    except Exception:  # no dataset, or Minari not installed: no expert line
+        return None
+    value = meta.get("mean_return")
+    return float(value) if value is not None else None
+
+
+def plot_env(runs: list[ZooRun], path: Path, window: int = 100, expert: float | None = None) -> Path:
+    """Success rate and return against env steps for one env, a line per agent."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_sr, ax_ret) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
+    by_label: OrderedDict[str, list[dict[str, np.ndarray]]] = OrderedDict()
+    for run in runs:
+        episodes = read_monitor_episodes(run.path)
+        if len(episodes["return"]):
+            by_label.setdefault(_display(_agent(run)), []).append(episodes)
+    for label, seeds in by_label.items():
+        _band(ax_sr, [(e["env_steps"], _moving(e["success"].astype(float), window)) for e in seeds], label)
+        _band(ax_ret, [(e["env_steps"], _moving(e["return"], window)) for e in seeds], label)
+    if expert is not None:
+        ax_ret.axhline(expert, color="tab:pink", linestyle="--", label="expert (seed data)")
+    ax_sr.set_ylabel(f"success rate ({window}-episode moving average)")
+    ax_ret.set_ylabel(f"return ({window}-episode moving average)")
+    for ax in (ax_sr, ax_ret):
+        ax.set_xlabel("env steps")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    ax_sr.set_ylim(-0.05, 1.05)
+    fig.suptitle(_pixel_id(runs[0].env_id))
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_report(log_folder: str | Path, out: str | Path, window: int = 100) -> dict[str, Any]:
+    """Write ``table.md``, ``summary.json`` and one ``curves_<env>.png`` per env into ``out``.
+
+    :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
+    :return: the summary (as written to ``summary.json``)
+    """
+    runs = find_runs(log_folder)
+    if not runs:
+        raise FileNotFoundError(
+            f"no rl-zoo3 run under {log_folder} (expected <algo>/<env>_<n>/ folders with Monitor CSVs)"
+        )
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = summarize_runs(runs, window)
+    (out / "table.md").write_text(format_table2(summary, load_paper_table(), window) + "\n")
+    compact = {
+        env: {label: {k: v for k, v in row.items() if k != "per_seed"} for label, row in rows.items()}
+        for env, rows in summary.items()
+    }
+    (out / "summary.json").write_text(json.dumps(compact, indent=1) + "\n")
+    envs: OrderedDict[str, list[ZooRun]] = OrderedDict()
+    for run in runs:
+        envs.setdefault(_pixel_id(run.env_id), []).append(run)
+    for env_id, env_runs in envs.items():
+        name = env_id.split("/", 1)[-1]
+        plot_env(env_runs, out / f"curves_{name}.png", window, expert_level(env_id))
+    return compact

@@ -1,0 +1,131 @@
+"""One resumable rl-zoo3 training run: what every trial of ``python -m sb3_raif.benchmark`` executes.
+
+:func:`run` trains ``algo`` on ``env_id`` for ``steps`` env steps with rl-zoo3's
+:class:`~rl_zoo3.exp_manager.ExperimentManager` (this package's hyperparameter files, rl-zoo3's
+envs, Monitor logs and saving) in ``<log_folder>/<algo>/<env name>_<seed>/``, rl-zoo3's log layout.
+It checkpoints every ``checkpoint_freq`` steps (:class:`~sb3_raif.common.checkpoints.KeepLastCheckpoints`,
+the replay buffer included), and
+
+* skips a run whose ``done.json`` exists (a finished run),
+* resumes an interrupted run from its newest checkpoint: model, replay buffer and counters, then
+  ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from sb3_raif.common.atomic import atomic_write_text
+
+__all__ = ["DONE_FILE", "run", "run_dir"]
+
+#: Written into a run's folder when it has finished (its budget, wall time, checkpoint resumes).
+DONE_FILE = "done.json"
+CHECKPOINT_PREFIX = "rl_model"
+
+
+def run_dir(log_folder: str | Path, algo: str, env_id: str, seed: int) -> Path:
+    """``<log_folder>/<algo>/<env name>_<seed>``: rl-zoo3's layout with the seed as the run number."""
+    from huggingface_sb3 import EnvironmentName
+
+    return Path(log_folder) / algo / f"{EnvironmentName(env_id)}_{seed}"
+
+
+def _namespace(
+    algo: str, env_id: str, steps: int, seed: int, conf: str, hyperparams: dict
+) -> argparse.Namespace:
+    # What rl-zoo3's train() would record in args.yml (enjoy reads env_kwargs from it).
+    return argparse.Namespace(
+        algo=algo, env=env_id, n_timesteps=steps, seed=seed, conf_file=conf, hyperparams=hyperparams,
+        env_kwargs=None, eval_env_kwargs=None, gym_packages=["sb3_raif"], trained_agent="", device="auto",
+        vec_env="dummy", n_eval_envs=1, eval_freq=-1, eval_episodes=5, save_freq=-1, log_folder=None,
+    )  # fmt: skip
+
+
+def run(
+    algo: str,
+    env_id: str,
+    seed: int,
+    steps: int,
+    log_folder: str | Path,
+    hyperparams: dict[str, Any] | None = None,
+    checkpoint_freq: int = 5000,
+    conf_file: str | None = None,
+    device: str = "auto",
+    verbose: int = 0,
+) -> dict[str, Any]:
+    """Train (or resume, or skip) one run; return the contents of its ``done.json``.
+
+    :param algo: ``raif``, ``dreamer`` or any rl-zoo3 algorithm (``ppo``, ``sac``, ...)
+    :param env_id: a registered env id with a block in the algorithm's hyperparameter file
+    :param seed: the run's seed (also its run number in the folder name)
+    :param steps: env steps of the run (overrides the file's ``n_timesteps``)
+    :param log_folder: rl-zoo3's ``-f`` folder
+    :param hyperparams: overrides of the file's block (rl-zoo3's ``-params``)
+    :param checkpoint_freq: env steps between checkpoints (the newest one is kept)
+    :param conf_file: hyperparameter file (default: this package's ``<algo>.yml``)
+    :param device: torch device
+    :param verbose: rl-zoo3 verbosity
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    import sb3_raif  # noqa: F401  (env ids)
+    from sb3_raif.common.checkpoints import KeepLastCheckpoints, latest_checkpoint
+    from sb3_raif.zoo import hyperparams_file, register_algos
+
+    register_algos()
+    folder = run_dir(log_folder, algo, env_id, seed)
+    if (folder / DONE_FILE).exists():
+        return json.loads((folder / DONE_FILE).read_text())
+    conf = str(conf_file or hyperparams_file(algo))
+    overrides = dict(hyperparams or {})
+    checkpoint = latest_checkpoint(folder, CHECKPOINT_PREFIX, need_replay_buffer=False)
+    # A resumed run appends to its Monitor CSV instead of starting a new one.
+    overrides["monitor_kwargs"] = dict(info_keywords=("is_success",), override_existing=checkpoint is None)
+    manager = ExperimentManager(
+        _namespace(algo, env_id, steps, seed, conf, overrides),
+        algo,
+        env_id,
+        str(log_folder),
+        n_timesteps=steps,
+        eval_freq=-1,
+        hyperparams=overrides,
+        trained_agent=str(checkpoint.model) if checkpoint is not None else "",
+        seed=seed,
+        verbose=verbose,
+        device=device,
+        config=conf,
+    )
+    manager.save_path = str(folder)  # the seed's folder, also when resuming
+    manager.params_path = str(folder / str(manager.env_name))
+    start = time.time()
+    model, _ = manager.setup_experiment()
+    if checkpoint is not None and checkpoint.replay_buffer is not None:
+        model.load_replay_buffer(checkpoint.replay_buffer)
+    has_buffer = hasattr(model, "save_replay_buffer") and getattr(model, "replay_buffer", None) is not None
+    saver = KeepLastCheckpoints(
+        max(checkpoint_freq // manager.n_envs, 1),
+        str(folder),
+        name_prefix=CHECKPOINT_PREFIX,
+        save_replay_buffer=has_buffer,
+        keep_last=1,
+    )
+    remaining = steps - (model.num_timesteps if checkpoint is not None else 0)
+    model.learn(remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=checkpoint is None)
+    manager.save_trained_model(model)
+    model.env.close()
+    done = {
+        "algo": algo,
+        "env_id": env_id,
+        "seed": seed,
+        "steps": steps,
+        "num_timesteps": int(model.num_timesteps),
+        "resumed_from": checkpoint.steps if checkpoint is not None else None,
+        "wall_time_s": round(time.time() - start, 1),  # of this attempt (the last, when resumed)
+    }
+    atomic_write_text(folder / DONE_FILE, json.dumps(done, indent=1) + "\n")
+    return done

@@ -1,0 +1,107 @@
+"""Multi-run benchmarks on local Ray, resumable runs, and the paper-style report of their logs."""
+
+import json
+
+import numpy as np
+import pytest
+
+import sb3_raif  # noqa: F401
+from sb3_raif.benchmark import main as benchmark_main
+from sb3_raif.benchmark import run_benchmark
+from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
+from sb3_raif.zoo.report import first_step_reaching, write_report
+from sb3_raif.zoo.runner import DONE_FILE, run, run_dir
+
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+DEBUG = {
+    "preset": "debug", "batch_size": 4, "sequence_length": 8, "imagination_horizon": 3,
+    "learning_starts": 64, "train_ratio": 32, "buffer_size": 2000,
+}  # fmt: skip
+
+
+@pytest.fixture
+def seed_data(tmp_path, monkeypatch):
+    from sb3_raif.experts.collect import collect_dataset
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    collect_dataset(ENV_ID, "heuristic", 150, "sb3_raif/mountain-car-expert-v0", seed=0)
+    return tmp_path
+
+
+def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
+    out = seed_data / "bench"
+    lines = []
+    results = run_benchmark(
+        ["raif", "dreamer"], [ENV_ID], seeds=2, steps=250, out=str(out), cpus_per_run=1,
+        hyperparams={"*": DEBUG}, checkpoint_freq=100, log=lines.append,
+    )  # fmt: skip
+    assert sorted((r["algo"], r["seed"], r["status"]) for r in results) == [
+        ("dreamer", 0, "done"), ("dreamer", 1, "done"), ("raif", 0, "done"), ("raif", 1, "done"),
+    ]  # fmt: skip
+    assert len(lines) == 4 and all("done" in line for line in lines), "one line per finished run"
+    for result in results:
+        folder = run_dir(out, result["algo"], ENV_ID, result["seed"])
+        assert (folder / "sb3_raif-PixelMountainCar-v0.zip").exists()
+        assert json.loads((folder / DONE_FILE).read_text())["num_timesteps"] == 250
+        assert [p.name for p in folder.glob("rl_model_*_steps.zip")] == ["rl_model_200_steps.zip"]
+    assert {(r.algo, r.seed) for r in find_runs(out)} == {
+        ("raif", 0),
+        ("raif", 1),
+        ("dreamer", 0),
+        ("dreamer", 1),
+    }
+
+    report = seed_data / "report"
+    summary = write_report(out, report)
+    mc = summary[ENV_ID]
+    assert set(mc) == {"raif", "dreamer"} and mc["raif"]["seeds"] == 2
+    assert set(mc["raif"]) >= {"acr_mean", "acr_std", "rs_mean", "rs_std", "sr_mean", "sr_std", "env_steps",
+                               "seeds", "first_step_sr_0.9"}  # fmt: skip
+    assert json.loads((report / "summary.json").read_text()) == summary
+    table = (report / "table.md").read_text()
+    assert "| R-AIF |" in table and "| DreamerV3-style |" in table
+    assert "*R-AIF (paper)* | *-68.3 ± 1.0*" in table and "*1,000,000*" in table
+    assert (report / "curves_PixelMountainCar-v0.png").stat().st_size > 10_000
+
+    again = []
+    results = run_benchmark(["raif", "dreamer"], [ENV_ID], 2, 250, str(out), log=again.append)
+    assert {r["status"] for r in results} == {"skipped"} and len(again) == 4
+
+
+def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch):
+    from sb3_raif.common.checkpoints import KeepLastCheckpoints
+
+    out = seed_data / "logs"
+    original = KeepLastCheckpoints._prune
+
+    def killed(self):
+        original(self)
+        raise RuntimeError("killed after the first checkpoint")
+
+    monkeypatch.setattr(KeepLastCheckpoints, "_prune", killed)
+    with pytest.raises(RuntimeError, match="killed"):
+        run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
+    folder = run_dir(out, "raif", ENV_ID, 0)
+    assert not (folder / DONE_FILE).exists()
+    first_part = read_monitor_episodes(folder)
+    monkeypatch.setattr(KeepLastCheckpoints, "_prune", original)
+    done = run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
+    assert done["resumed_from"] == 150 and done["num_timesteps"] == 300
+    episodes = read_monitor_episodes(folder)
+    assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
+    np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])
+    assert run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG) == done, "a finished run is skipped"
+
+
+def test_first_step_reaching_needs_a_full_window():
+    success = np.array([0] * 50 + [1] * 150, bool)
+    episodes = {"success": success, "env_steps": np.arange(1, 201) * 10}
+    # the 100-episode rate first reaches 0.9 at episode index 139 (90 of episodes 40..139)
+    assert first_step_reaching(episodes, 0.9, 100) == 1400.0
+    assert first_step_reaching({"success": success[:99], "env_steps": np.arange(99)}, 0.9, 100) is None
+    assert first_step_reaching({"success": np.zeros(200, bool), "env_steps": np.arange(200)}, 0.9) is None
+
+
+def test_cli_refuses_an_unknown_algorithm(capsys):
+    assert benchmark_main(["--algos", "nope", "--envs", ENV_ID, "--steps", "10", "--out", "x"]) == 2
+    assert "no hyperparameter file for 'nope'" in capsys.readouterr().err

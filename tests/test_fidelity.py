@@ -1,0 +1,212 @@
+"""Learning signals as the paper and the authors' code define them (each test failed before the fix).
+
+Self-revision's negative part (Algorithm 1) is tested value by value in ``test_self_revision.py``
+and, on stored rows, in ``test_dual_buffer.py``.
+"""
+
+import math
+
+import gymnasium as gym
+import pytest
+import torch
+
+import sb3_raif  # noqa: F401
+from sb3_raif import RAIF
+from sb3_raif.common.buffers import SequenceReplayBuffer, SequenceSamples
+from sb3_raif.common.distributions import BoundedNormal, BoundedTanhNormal
+from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
+from sb3_raif.common.presets import get_preset
+from sb3_raif.raif.behavior import Actor
+from sb3_raif.raif.preference import CRSPP
+from sb3_raif.raif.world_model import WorldModel
+
+DEBUG = get_preset("debug")
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+
+
+# ------------------------------------------------------------------ actor distribution (eq. 10)
+def _actor_with_mean(mean: float, preset=DEBUG, action_dim: int = 1) -> tuple[Actor, torch.Tensor]:
+    """An actor whose distribution has mode ``mean`` on every input (output layer: bias only)."""
+    torch.manual_seed(0)
+    actor = Actor(8, action_dim, preset)
+    with torch.no_grad():
+        actor.net.out.weight.zero_()
+        actor.net.out.bias.zero_()
+        actor.net.out.bias[:action_dim] = math.atanh(mean)
+    return actor, torch.randn(16, 8)
+
+
+def _refresh_grad_norm(actor: Actor, feat: torch.Tensor, action: float) -> float:
+    """Gradient norm of eq. 10's actor-refresh term ``-0.5 * log pi(a* | s)`` for one action."""
+    actor.zero_grad(set_to_none=True)
+    replayed = torch.full((feat.shape[0], 1), action)
+    loss = -(0.5 * actor(feat).log_prob(replayed)).mean()
+    loss.backward()
+    grads = [p.grad.flatten() for p in actor.parameters() if p.grad is not None]
+    norm = float(torch.linalg.vector_norm(torch.cat(grads)))
+    assert math.isfinite(loss.item()) and math.isfinite(norm)
+    return norm
+
+
+def test_actor_is_the_authors_normal_of_tanh_mean():
+    actor, feat = _actor_with_mean(0.3)
+    dist = actor(feat)
+    assert isinstance(dist, BoundedNormal)
+    torch.testing.assert_close(dist.mode(), torch.full((16, 1), 0.3), atol=1e-2, rtol=0)
+    assert ((dist.std >= DEBUG.actor_min_std) & (dist.std <= DEBUG.actor_max_std)).all()
+    # Exact Gaussian entropy (the bonus of eq. 10) and density.
+    reference = torch.distributions.Normal(dist.mean, dist.std)
+    torch.testing.assert_close(dist.entropy(), reference.entropy().sum(-1))
+    action = torch.full((16, 1), 1.0)
+    torch.testing.assert_close(dist.log_prob(action), reference.log_prob(action).sum(-1))
+
+
+@pytest.mark.parametrize("bound", [1.0, -1.0])
+def test_refresh_on_saturated_expert_actions_is_no_steeper_than_inside(bound):
+    # Mode 0.3 * bound: the bound is 0.7 away, and so is the interior action 0.3 * bound - 0.7 * bound.
+    actor, feat = _actor_with_mean(0.3 * bound)
+    at_bound = _refresh_grad_norm(actor, feat, bound)
+    inside = _refresh_grad_norm(actor, feat, -0.4 * bound)
+    assert at_bound <= inside * (1 + 1e-4), (at_bound, inside)
+
+
+def test_tanh_normal_option_scores_bounds_through_atanh():
+    """The option kept for comparison: a saturated action is many times steeper than an interior one."""
+    preset = DEBUG.replace(actor_dist="tanh_normal")
+    actor, feat = _actor_with_mean(0.3, preset)
+    assert isinstance(actor(feat), BoundedTanhNormal)
+    assert _refresh_grad_norm(actor, feat, 1.0) > 5 * _refresh_grad_norm(actor, feat, -0.4)
+
+
+def test_acting_clips_samples_to_the_bounds():
+    actor, feat = _actor_with_mean(0.95)
+    samples = actor(feat.repeat(64, 1)).sample()
+    assert (samples.abs() > 1).any(), "Normal(tanh(mean), std) samples leave the bounds"
+    acted = actor.act(feat.repeat(64, 1))
+    assert acted.abs().max() <= 1.0
+
+
+def test_unknown_actor_dist_is_refused():
+    with pytest.raises(ValueError, match="actor_dist"):
+        DEBUG.replace(actor_dist="beta")
+
+
+# ------------------------------------------------------------------ CRSPP's KL term (eq. 5)
+def _crspp_kl_term(average: str, positive_steps: int) -> float:
+    # Free bits far above any KL: every step's balanced KL is exactly 0.5 * 100 + 0.1 * 100 = 60.
+    preset = DEBUG.replace(free_bits=100.0, crspp_kl_average=average)
+    torch.manual_seed(0)
+    crspp = CRSPP(12, preset)
+    batch, length = 3, 4
+    embed = torch.randn(batch, length, 12)
+    is_first = torch.zeros(batch, length)
+    is_first[:, 0] = 1
+    rho = torch.zeros(batch, length)
+    rho.view(-1)[:positive_steps] = 0.5
+    wm_post = {
+        "deter": torch.randn(batch, length, preset.deter),
+        "stoch": torch.zeros(batch, length, preset.stoch, preset.classes),
+    }
+    _, _, metrics = crspp.loss(embed, is_first, wm_post, rho)
+    return metrics["crspp/kl"]
+
+
+def test_crspp_kl_is_averaged_over_the_whole_batch():
+    assert _crspp_kl_term("batch", 1) == pytest.approx(60.0 / 12)
+    assert _crspp_kl_term("batch", 6) == pytest.approx(60.0 * 6 / 12)
+    assert _crspp_kl_term("batch", 0) == 0.0
+
+
+def test_crspp_kl_positive_average_is_an_option():
+    assert _crspp_kl_term("positive", 1) == pytest.approx(60.0)
+    assert _crspp_kl_term("positive", 6) == pytest.approx(60.0)
+
+
+# ------------------------------------------------------------------ IG scale (eq. 13 in G)
+def test_ig_scale_defaults_to_the_authors_one_over_sqrt_stoch():
+    assert get_preset("tiny").info_gain_scale == pytest.approx(1 / math.sqrt(32))
+    assert get_preset("medium").info_gain_scale == pytest.approx(1 / 6)
+    assert DEBUG.info_gain_scale == pytest.approx(0.5)
+    assert DEBUG.replace(stoch=16).info_gain_scale == pytest.approx(0.25), "follows stoch"
+    assert DEBUG.replace(ig_scale=1.0).info_gain_scale == 1.0
+
+
+@pytest.mark.parametrize("ig_scale, factor", [(None, 0.5), (1.0, 1.0)])
+def test_objective_subtracts_the_scaled_information_gain(ig_scale, factor):
+    model = RAIF(
+        "MultiCamPolicy",
+        ENV_ID,
+        preset="debug",
+        use_crspp=False,
+        fused_kernels=False,
+        learning_starts=64,
+        buffer_size=1000,
+        policy_kwargs=dict(ig_scale=ig_scale),
+        seed=0,
+    )
+    policy = model.policy
+    horizon, n = 3, 5
+    feat = torch.randn(horizon + 1, n, policy.world_model.feat_dim)
+    action = torch.rand(horizon, n, policy.action_dim) * 2 - 1
+    traj = {"feat": feat, "action": action, "reward": torch.zeros(horizon, n)}
+    objective = policy._objective_fn(None)
+    torch.manual_seed(3)
+    g = objective(traj)
+    torch.manual_seed(3)
+    ig = policy.info_gain.info_gain(feat[:-1], action, fused=False)
+    torch.testing.assert_close(g, -factor * ig)
+
+
+# ------------------------------------------------------------------ image loss units (eq. 4)
+def test_image_loss_is_summed_in_unit_pixel_units():
+    torch.manual_seed(0)
+    shape = (3, 16, 16)
+    wm = WorldModel({"image": shape}, 1, DEBUG)
+    batch, length = 2, 3
+    images = torch.full((batch, length, *shape), 255, dtype=torch.uint8)  # 1.0 in [0, 1] units
+    # The decoder works in [-1, 1]: 0 there is 0.5 in [0, 1] units, so each pixel costs 0.25.
+    wm.decoder.decode_images = lambda feat: torch.zeros(feat.shape[0], *shape)
+    is_first = torch.zeros(batch, length)
+    is_first[:, 0] = 1
+    zeros = torch.zeros(batch, length)
+    samples = SequenceSamples(
+        obs={"image": images},
+        action=torch.zeros(batch, length, 1),
+        reward=zeros,
+        cont=torch.ones(batch, length),
+        is_first=is_first,
+        is_terminal=zeros,
+        is_last=zeros,
+        extras={},
+    )
+    _, _, metrics = wm.loss(samples)
+    assert metrics["world_model/image_loss"] == pytest.approx(0.25 * math.prod(shape))
+
+
+# ------------------------------------------------------------------ switched-off parts not built
+def test_without_the_positive_buffer_the_plain_buffer_is_built():
+    model = RAIF(
+        "MultiCamPolicy",
+        ENV_ID,
+        preset="debug",
+        learning_starts=64,
+        buffer_size=1000,
+        use_positive_buffer=False,
+    )
+    buffer = model.replay_buffer
+    assert type(buffer) is SequenceReplayBuffer and not hasattr(buffer, "positive")
+    assert {"rho", "refresh_weight", "is_expert", "is_success"} <= set(buffer.extra_keys)
+    with_positive = RAIF("MultiCamPolicy", ENV_ID, preset="debug", learning_starts=64, buffer_size=1000)
+    assert isinstance(with_positive.replay_buffer, DualSequenceReplayBuffer)
+    assert buffer.memory_bytes() < with_positive.replay_buffer.memory_bytes()
+
+
+def test_plain_buffer_learns_and_labels_episodes():
+    env = gym.make(ENV_ID)
+    model = RAIF(
+        "MultiCamPolicy", env, preset="debug", learning_starts=64, train_ratio=32, buffer_size=1000,
+        use_positive_buffer=False, seed=0,
+    )  # fmt: skip
+    model.learn(220)
+    assert model.self_revision_callback.episodes >= 2
+    assert model.replay_buffer.extras["rho"].min() == -1.0

@@ -1,0 +1,103 @@
+"""Bad input at construction: each a ValueError that says what is accepted."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import sb3_raif  # noqa: F401
+from sb3_raif import RAIF
+
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+SMALL = dict(preset="debug", learning_starts=64, buffer_size=1000)
+
+
+class SpaceEnv(gym.Env):
+    """An env with the given spaces (never stepped beyond a few random steps)."""
+
+    def __init__(self, observation_space, action_space=None, length=20):
+        self.observation_space = observation_space
+        self.action_space = action_space or spaces.Box(-1, 1, (2,), np.float32)
+        self.length, self.t = length, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.t += 1
+        return self.observation_space.sample(), 0.0, False, self.t >= self.length, {"is_success": False}
+
+
+IMAGE = spaces.Box(0, 255, (16, 16, 3), np.uint8)
+
+
+@pytest.mark.parametrize(
+    "space, match",
+    [
+        (spaces.Discrete(4), "Discrete"),
+        (spaces.Tuple((IMAGE, IMAGE)), "Tuple"),
+        (spaces.Box(0, 1, (4, 5), np.float32), r"\(4, 5\)"),
+        (spaces.Dict({"cam": IMAGE, "grid": spaces.Box(0, 1, (3, 3), np.float32)}), "grid"),
+    ],
+)
+def test_unsupported_observation_spaces_are_refused(space, match):
+    with pytest.raises(ValueError, match=match):
+        RAIF("MultiCamPolicy", SpaceEnv(space), **SMALL)
+
+
+def test_discrete_actions_are_refused():
+    with pytest.raises(ValueError, match="continuous Box action space"):
+        RAIF("MultiCamPolicy", SpaceEnv(IMAGE, spaces.Discrete(3)), **SMALL)
+
+
+def test_cameras_and_proprioception_in_one_dict_train_and_act():
+    space = spaces.Dict({"cam0": IMAGE, "cam1": IMAGE, "joints": spaces.Box(-1, 1, (7,), np.float32)})
+    env = SpaceEnv(space)
+    model = RAIF("MultiCamPolicy", env, **{**SMALL, "learning_starts": 16, "train_ratio": 16}, seed=0)
+    model.learn(40)
+    assert model._n_updates_done > 0
+    obs, _ = env.reset()
+    action, state = model.predict(obs)
+    assert action.shape == (2,) and state.deter.shape[0] == 1
+
+
+def test_unknown_preset_lists_the_valid_ones():
+    with pytest.raises(ValueError, match=r"Unknown preset 'huge'.*tiny"):
+        RAIF("MultiCamPolicy", ENV_ID, **{**SMALL, "preset": "huge"})
+
+
+@pytest.mark.parametrize("key", ["model_lr", "train_ratio", "deterr"])
+def test_unknown_or_dead_policy_kwargs_are_errors(key):
+    with pytest.raises(ValueError, match=rf"unknown policy_kwargs \['{key}'\].*accepted"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: 1})
+
+
+@pytest.mark.parametrize("key", ["gamma", "batch_size", "actor_lr", "gae_lambda"])
+def test_constructor_values_cannot_also_come_from_policy_kwargs(key):
+    with pytest.raises(ValueError, match=rf"RAIF\({key}=\.\.\.\)"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: 1})
+
+
+def test_constructor_values_reach_the_preset():
+    model = RAIF("MultiCamPolicy", ENV_ID, **SMALL, gamma=0.9, gae_lambda=0.5, batch_size=3)
+    config = model.policy.preset
+    assert (config.gamma, config.gae_lambda, config.batch_size) == (0.9, 0.5, 3)
+    assert model.policy.behavior.gamma == 0.9 and model.policy.behavior.lam == 0.5
+
+
+def test_a_sequence_longer_than_the_buffer_can_hold_is_refused():
+    with pytest.raises(ValueError, match="sequence_length=40 is longer than an env's share"):
+        RAIF("MultiCamPolicy", ENV_ID, **{**SMALL, "buffer_size": 30}, sequence_length=40)
+    with pytest.raises(ValueError, match="positive buffer M\\+"):
+        RAIF("MultiCamPolicy", ENV_ID, **{**SMALL, "buffer_size": 100}, sequence_length=40)
+
+
+def test_a_sequence_longer_than_an_episode_warns():
+    gym.register(
+        "sb3_raif_tests/Short-v0", entry_point=lambda: SpaceEnv(IMAGE, length=1000), max_episode_steps=10
+    )
+    env = gym.make("sb3_raif_tests/Short-v0")
+    with pytest.warns(UserWarning, match="longer than an episode can fill"):
+        RAIF("MultiCamPolicy", env, **SMALL, sequence_length=20)
