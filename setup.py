@@ -13,9 +13,11 @@ extras = {
     "robosuite": ["robosuite>=1.5.2", "h5py"],
     "robotics": ["gymnasium-robotics>=1.4.2"],
     "zoo": ["rl-zoo3>=2.9.2"],
-    "distributed": ["ray[tune]>=2.40"],
+    # Ray's core only: its tune/data extras need pyarrow >= 23, which needs numpy 2 (numpy stays < 2
+    # for robosuite); the benchmark runs plain Ray tasks.
+    "distributed": ["ray>=2.40"],
     "data": ["minari[hdf5]>=0.5.0"],
-    "test": ["pytest>=8", "pytest-xdist", "hypothesis", "ruff", "pytest-timeout"],
+    "test": ["pytest>=8", "pytest-xdist", "hypothesis", "ruff", "pytest-timeout", "mypy"],
 }
 extras["all"] = sorted({req for name, reqs in extras.items() if name != "test" for req in reqs})
 

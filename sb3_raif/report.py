@@ -111,8 +111,9 @@ def _offset_for(csv: Path, offset: float | None) -> float:
         data = json.loads(meta.read_text())
         if data.get("offset") is not None:
             return float(data["offset"])
-        if default_offset(data.get("env_id")) is not None:
-            return float(default_offset(data["env_id"]))
+        suite_offset = default_offset(data.get("env_id"))
+        if suite_offset is not None:
+            return float(suite_offset)
     text = str(csv.resolve()).lower()
     for suite in SUITES.values():
         hints = {suite.key, suite.key.replace("_", ""), suite.key.replace("_", "-")}

@@ -210,3 +210,35 @@ def test_plain_buffer_learns_and_labels_episodes():
     model.learn(220)
     assert model.self_revision_callback.episodes >= 2
     assert model.replay_buffer.extras["rho"].min() == -1.0
+
+
+def test_a_model_saved_before_these_fields_keeps_its_training_semantics():
+    """A Preset pickled by an earlier version (no actor_dist, ...; discount / return_lambda names)."""
+    import pickle
+
+    current = get_preset("tiny")
+    state = dict(current.__dict__)
+    for key in ("actor_dist", "crspp_kl_average", "ig_scale", "ig_min_std", "ig_max_std", "ig_debias"):
+        state.pop(key)
+    state["discount"], state["return_lambda"] = state.pop("gamma"), state.pop("gae_lambda")
+    state.update(model_lr=1e-4, train_ratio=64.0)  # fields that nothing read
+    old = object.__new__(type(current))
+    old.__setstate__(state)
+    assert (old.actor_dist, old.crspp_kl_average, old.info_gain_scale) == ("tanh_normal", "positive", 1.0)
+    assert old.image_loss_scale == 4.0 and old.gamma == current.gamma and old.gae_lambda == 0.95
+    assert (old.ig_min_std, old.ig_max_std, old.ig_debias) == (0.1, 1.0, True)
+    assert not hasattr(old, "model_lr")
+    assert pickle.loads(pickle.dumps(current)) == current, "a current preset round-trips unchanged"
+
+
+def test_a_loaded_model_rebuilds_from_its_saved_preset(tmp_path, monkeypatch):
+    import sb3_raif.common.presets as presets
+
+    model = RAIF("MultiCamPolicy", ENV_ID, preset="debug", learning_starts=64, buffer_size=1000, seed=0)
+    model.save(tmp_path / "m")
+    monkeypatch.setitem(presets.PRESETS, "debug", presets.PRESETS["debug"].replace(actor_dist="tanh_normal"))
+    loaded = RAIF.load(tmp_path / "m")
+    assert loaded.policy.preset.actor_dist == "normal", "the preset it was trained with, not today's"
+    assert isinstance(
+        loaded.policy.behavior.actor(torch.zeros(1, loaded.policy.world_model.feat_dim)), BoundedNormal
+    )

@@ -190,7 +190,8 @@ class _PickledChunk:
             return (_skipped_chunk, ())
         # PickleBuffer pickles the memmap's pages in-band without a copy (protocol 5); a writable
         # buffer unpickles as a bytearray, which _write_chunk can empty once written.
-        return (_write_chunk, (self.target, self.name, self.offset, pickle.PickleBuffer(self.view)))
+        chunk = pickle.PickleBuffer(self.view)  # type: ignore[arg-type]  # numpy arrays export buffers
+        return (_write_chunk, (self.target, self.name, self.offset, chunk))
 
 
 class _PickledMemmap:

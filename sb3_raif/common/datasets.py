@@ -134,7 +134,7 @@ def check_spaces(
         data, env = dataset_action_space, action_space
         if type(data) is not type(env):
             raise ValueError(f"dataset action space is {_describe(data)}, env expects {_describe(env)}")
-        if isinstance(env, spaces.Box):
+        if isinstance(env, spaces.Box) and isinstance(data, spaces.Box):
             if data.shape != env.shape:
                 raise ValueError(f"dataset actions have shape {data.shape}, env expects {env.shape}")
             if data.dtype != env.dtype:
@@ -188,9 +188,14 @@ def _observations(ep, space: spaces.Space, infos: dict | None) -> Any:
     n = len(ep.actions) + 1
     if isinstance(space, spaces.Dict):
         for key, flat in pixels.items():
-            obs[key] = np.asarray(flat, dtype=np.uint8).reshape((n, *space[key].shape))
+            obs[key] = np.asarray(flat, dtype=np.uint8).reshape((n, *_shape(space[key])))
         return obs
-    return np.asarray(pixels, dtype=np.uint8).reshape((n, *space.shape))
+    return np.asarray(pixels, dtype=np.uint8).reshape((n, *_shape(space)))
+
+
+def _shape(space: spaces.Space) -> tuple[int, ...]:
+    assert space.shape is not None, f"{space} has no shape"
+    return space.shape
 
 
 def load_episodes(
@@ -253,9 +258,10 @@ def episode_rows(
     length = len(episode["actions"])
     obs = episode["observations"]
     if isinstance(obs, dict):
-        obs = {k: _to_layout(v, observation_space[k].shape) for k, v in obs.items()}
+        assert isinstance(observation_space, spaces.Dict)
+        obs = {k: _to_layout(v, _shape(observation_space[k])) for k, v in obs.items()}
     else:
-        obs = _to_layout(obs, observation_space.shape)
+        obs = _to_layout(obs, _shape(observation_space))
     actions = np.asarray(episode["actions"], dtype=np.float32).reshape(length, -1)
     low, high = action_space.low, action_space.high
     scaled = np.clip(2.0 * ((actions - low) / (high - low)) - 1.0, -1.0, 1.0)

@@ -106,8 +106,8 @@ class EpisodeMetricsCallback(BaseCallback):
         self.env_id = env_id
         #: One dict per finished episode (the CSV's columns), oldest first.
         self.episodes: list[dict[str, Any]] = []
-        self._file = None
-        self._writer = None
+        self._file: Any = None  # the open CSV (kept open across steps)
+        self._writer: Any = None
         self._start_time: float | None = None
         self._ep_return = np.zeros(0)
         self._ep_length = np.zeros(0, dtype=np.int64)
@@ -237,7 +237,9 @@ class EpisodeMetricsCallback(BaseCallback):
         return {
             "acr": average_cumulative_reward(returns, self.window),
             "success_rate": success_rate(successes, self.window),
-            "relative_stability": relative_stability(returns, lengths, float(self.offset), self.window),
+            "relative_stability": relative_stability(
+                returns, lengths, float(self.offset or 0.0), self.window
+            ),
         }
 
     def _on_training_end(self) -> None:

@@ -150,7 +150,7 @@ class CompiledMethods:
         return fn
 
     def __getstate__(self) -> dict[str, Any]:
-        state = dict(super().__getstate__())  # type: ignore[misc]
+        state = dict(super().__getstate__())  # type: ignore[misc, call-overload]
         state["_compiled"] = None  # compiled graphs are rebuilt on demand, never pickled
         return state
 

@@ -203,6 +203,28 @@ class Preset:
     ig_clip: float = 100.0
     name: str = field(default="custom", compare=False)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Unpickle, also a preset saved by an earlier version (a model saved before these fields).
+
+        Such a model keeps what it was trained with: the tanh-squashed actor, CRSPP's KL averaged
+        over the positive steps, no IG scale, the image loss in ``[-1, 1]`` units, and its
+        ``discount`` / ``return_lambda`` under their current names (``gamma`` / ``gae_lambda``).
+        """
+        state = dict(state)
+        if "actor_dist" not in state:
+            state.update(_LEGACY_FIELDS)
+            state["image_loss_scale"] = 4.0 * float(state.get("image_loss_scale", 1.0))
+        for old, new in (("discount", "gamma"), ("return_lambda", "gae_lambda")):
+            if old in state:
+                state[new] = state.pop(old)
+        known = {f.name for f in dataclasses.fields(self)}
+        for key, value in state.items():
+            if key in known:  # fields an earlier version had and this one dropped are left out
+                object.__setattr__(self, key, value)
+        for f in dataclasses.fields(self):
+            if f.name not in state and f.default is not dataclasses.MISSING:
+                object.__setattr__(self, f.name, f.default)
+
     def __post_init__(self) -> None:
         positive = (
             "deter", "stoch", "classes", "rssm_units", "cnn_depth", "cnn_min_res", "mlp_units",
@@ -254,6 +276,14 @@ class Preset:
     def replace(self, **overrides: Any) -> Preset:
         """Copy with some fields changed (see :func:`get_preset` for the checks)."""
         return get_preset(self, **overrides)
+
+
+#: What a preset pickled before ``actor_dist`` existed was trained with (see ``Preset.__setstate__``).
+_LEGACY_FIELDS: dict[str, Any] = {
+    "actor_dist": "tanh_normal",
+    "crspp_kl_average": "positive",
+    "ig_scale": 1.0,
+}
 
 
 PRESETS: dict[str, Preset] = {

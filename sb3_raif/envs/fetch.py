@@ -7,6 +7,8 @@ moves inside its own ``render()``, so the wrapper calls that hook before renderi
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -76,7 +78,8 @@ def _success(_env: gym.Env, _obs: np.ndarray, info: dict) -> bool:
 
 def _show_goal(env: gym.Env) -> None:
     # Fetch moves its goal marker (a model site) only inside its own render(); do that before drawing.
-    env.unwrapped.fetch_env._render_callback()
+    base: Any = env.unwrapped
+    base.fetch_env._render_callback()
 
 
 def make_fetch(

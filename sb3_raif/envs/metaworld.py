@@ -10,6 +10,7 @@ after success. The state twin: the 39-dim state and Meta-World's shaped reward.
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import Any
 
 import gymnasium as gym
 import mujoco
@@ -73,7 +74,9 @@ class MetaWorldTask(gym.Env):
         env.max_path_length = max_env_steps
         self.metaworld_env = env
         self.task = task
-        n = env.observation_space.shape[0]
+        shape = env.observation_space.shape
+        assert shape is not None
+        n = shape[0]
         self.observation_space = spaces.Box(-np.inf, np.inf, (n,), np.float32)
         self.action_space = spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
 
@@ -153,4 +156,5 @@ def scripted_policy(task: str):
     from metaworld.policies import ENV_POLICY_MAP
 
     name = _canonical_task(task)
-    return ENV_POLICY_MAP[f"{name}-v3"]()
+    policy_class: Any = ENV_POLICY_MAP[f"{name}-v3"]  # concrete policies (the map's type is the base)
+    return policy_class()

@@ -9,6 +9,7 @@ The paper's look: dark background, light hill, white car, yellow flag.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import cv2
 import gymnasium as gym
@@ -36,6 +37,12 @@ _ONE = 1 << _SHIFT
 def hill_height(x: np.ndarray | float) -> np.ndarray | float:
     """Height of the track at position ``x`` (gymnasium's ``sin(3x) * 0.45 + 0.55``)."""
     return np.sin(3 * np.asarray(x)) * 0.45 + 0.55
+
+
+def _position(env: gym.Env) -> float:
+    """The car's position: gymnasium's MountainCarContinuous keeps ``state = (position, velocity)``."""
+    base: Any = env.unwrapped
+    return float(base.state[0])
 
 
 class MountainCarRenderer:
@@ -118,11 +125,11 @@ class MountainCarPixels(gym.ObservationWrapper):
         self._last: np.ndarray | None = None
 
     @property
-    def render_mode(self) -> str | None:
+    def render_mode(self) -> str | None:  # type: ignore[override]  # gymnasium: a writable attribute
         return self._render_mode
 
     def observation(self, observation: np.ndarray) -> np.ndarray:
-        self._last = self._painter.render(float(self.env.unwrapped.state[0]))
+        self._last = self._painter.render(_position(self.env))
         return self._last
 
     def render(self) -> np.ndarray | None:
@@ -175,10 +182,10 @@ class _StateRender(gym.Wrapper):
         self._painter = MountainCarRenderer(check_image_size(image_size))
 
     @property
-    def render_mode(self) -> str | None:
+    def render_mode(self) -> str | None:  # type: ignore[override]  # gymnasium: a writable attribute
         return self._render_mode
 
     def render(self) -> np.ndarray | None:
         if self._render_mode is None:
             return None
-        return self._painter.render(float(self.env.unwrapped.state[0]))
+        return self._painter.render(_position(self.env))

@@ -9,6 +9,8 @@ robosuite's camera observables are about 4x slower and upside down.
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -104,7 +106,8 @@ class RobosuiteTask(gym.Env):
 
 
 def _success(env: gym.Env, _obs: np.ndarray, _info: dict) -> bool:
-    return bool(env.unwrapped.robosuite_env._check_success())
+    base: Any = env.unwrapped
+    return bool(base.robosuite_env._check_success())
 
 
 def make_robosuite(

@@ -126,7 +126,7 @@ class ActionRepeat(gym.Wrapper):
 
 
 def _default_model_data(env: gym.Env):
-    base = env.unwrapped
+    base: Any = env.unwrapped  # a MuJoCo env: model and data are its own attributes
     return base.model, base.data
 
 
@@ -174,7 +174,7 @@ class MultiCameraObservation(gym.ObservationWrapper):
         check_cameras(self._model_data_fn(self.env)[0], self.cameras)
 
     @property
-    def render_mode(self) -> str | None:
+    def render_mode(self) -> str | None:  # type: ignore[override]  # gymnasium: a writable attribute
         return self._render_mode
 
     def observation(self, observation: Any) -> dict[str, np.ndarray]:

@@ -82,7 +82,8 @@ class _Episode:
         self.truncations: list[bool] = []
         self.infos: dict[str, Any] = {"is_expert": [], "is_success": [], "state": []}
         if lossless:
-            self.infos["pixels"] = {k: [] for k in keys if _is_image(observation_space[k])} if keys else []
+            spaces_by_key: Any = observation_space  # a Dict when there are keys
+            self.infos["pixels"] = {k: [] for k in keys if _is_image(spaces_by_key[k])} if keys else []
         self._add_observation(obs, info, is_expert=False)
 
     def _add_observation(self, obs: Any, info: dict, is_expert: bool) -> None:

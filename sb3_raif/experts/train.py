@@ -99,14 +99,16 @@ def evaluate_expert(
             current[i] = False
 
     start = time.time()
-    returns, lengths = evaluate_policy(
-        expert,
+    # With return_episode_rewards, evaluate_policy returns the lists of episode returns and lengths.
+    episodes: Any = evaluate_policy(
+        expert,  # type: ignore[arg-type]  # an Expert has predict() with SB3's signature
         venv,
         n_eval_episodes=n_episodes,
         deterministic=True,
         return_episode_rewards=True,
         callback=on_step,
     )
+    returns, lengths = episodes
     venv.close()
     return {
         "success_rate": float(np.mean(successes)),
@@ -208,7 +210,7 @@ def train_expert(
         if verbose:
             print(f"Evaluating the {algo} expert on {twin} ({eval_episodes} episodes)")
         result = evaluate_expert(expert, twin, eval_episodes, seed=10_000 + seed)
-        info = {
+        info: dict[str, Any] = {
             "env_id": twin,
             "algo": algo,
             **result,
@@ -269,7 +271,9 @@ def train_expert(
     )
     # rl-zoo3 would write into <log folder>/<algo>/<env>_<run>/; the expert directory is fixed instead.
     exp.save_path = exp.params_path = str(folder)
-    model, saved_hyperparams = exp.setup_experiment()
+    setup = exp.setup_experiment()
+    assert setup is not None, "rl-zoo3 returns no model only when optimizing hyperparameters"
+    model, saved_hyperparams = setup
     offset = default_offset(twin)
     exp.callbacks.append(
         EpisodeMetricsCallback(folder / "episodes.csv", offset=0.0 if offset is None else offset, env_id=twin)
@@ -284,7 +288,7 @@ def train_expert(
         vec_normalize.save(str(folder / VECNORMALIZE_FILE))
         files["vecnormalize"] = VECNORMALIZE_FILE
 
-    info: dict[str, Any] = {
+    info = {
         "env_id": twin,
         "algo": algo,
         "timesteps": int(model.num_timesteps),

@@ -144,7 +144,7 @@ class Critic(nn.Module):
         mix = self.mix if mix is None else float(mix)
         if not 0.0 <= mix <= 1.0:
             raise ValueError(f"mix must be in [0, 1], got {mix}")
-        slow = list(self.slow.parameters())
+        slow: list[torch.Tensor] = list(self.slow.parameters())
         fast = [p.detach() for p in self.net.parameters()]
         torch._foreach_lerp_(slow, fast, mix)
 
@@ -377,7 +377,8 @@ class Behavior(CompiledMethods, nn.Module):
             traj["return"] = ret
             traj["advantage"] = adv
             if extra_actor_loss_fn is not None:
-                extra_loss, extra_metrics = extra_actor_loss_fn(traj)
+                extra_loss, extra_mapping = extra_actor_loss_fn(traj)
+                extra_metrics = dict(extra_mapping)
                 actor_loss = actor_loss + extra_loss
 
         critic_loss = method("_critic_loss")(feat, ret, weight)

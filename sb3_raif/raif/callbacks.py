@@ -53,9 +53,8 @@ class ImaginationCallback(BaseCallback):
     def _on_imagination(self, start_states: dict[str, th.Tensor], samples: Any) -> dict[str, float]:
         if (self.n_imaginations - 1) % self.every:
             return {}
-        metrics, rollout = self.model.policy.train_behavior(
-            start_states, samples, train_actor=self.train_actor
-        )
+        policy: Any = self.model.policy  # a RAIFPolicy
+        metrics, rollout = policy.train_behavior(start_states, samples, train_actor=self.train_actor)
         if self.record:
             self.last_rollout = {k: v.detach().cpu() for k, v in rollout.items() if isinstance(v, th.Tensor)}
         return metrics
@@ -95,7 +94,8 @@ class SelfRevisionCallback(BaseCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        buffer = self.model.replay_buffer
+        model: Any = self.model  # a RAIF, with its sequence buffer
+        buffer = model.replay_buffer
         for env_index, rows in buffer.finished_episodes:
             success = label_episode(buffer, env_index, rows, self.alpha, self.beta, self.eps)
             self.episodes += 1

@@ -172,18 +172,17 @@ class RAIFPolicy(BasePolicy):
         model_params = list(self.world_model.parameters())
         if self.crspp is not None:
             model_params += list(self.crspp.parameters())
-        self.world_model_optimizer = self.optimizer_class(
-            model_params, lr=lr_schedule(1), eps=p.model_eps, **kwargs
-        )
+        optimizer: Any = self.optimizer_class  # Adam-like: takes lr and eps
+        self.world_model_optimizer = optimizer(model_params, lr=lr_schedule(1), eps=p.model_eps, **kwargs)
         self.info_gain_optimizer = (
-            self.optimizer_class(self.info_gain.parameters(), lr=p.ig_lr, eps=p.ig_eps, **kwargs)
+            optimizer(self.info_gain.parameters(), lr=p.ig_lr, eps=p.ig_eps, **kwargs)
             if self.info_gain is not None
             else None
         )
-        self.actor_optimizer = self.optimizer_class(
+        self.actor_optimizer = optimizer(
             self.behavior.actor_parameters(), lr=p.actor_lr, eps=p.actor_eps, **kwargs
         )
-        self.critic_optimizer = self.optimizer_class(
+        self.critic_optimizer = optimizer(
             self.behavior.critic_parameters(), lr=p.critic_lr, eps=p.critic_eps, **kwargs
         )
 
@@ -456,6 +455,7 @@ class RAIFPolicy(BasePolicy):
                 )
         action, new_state = self.act(obs_tensor, state, starts, deterministic)
         actions = self.unscale_action(action.cpu().numpy())
+        assert isinstance(self.action_space, spaces.Box)
         actions = np.clip(actions, self.action_space.low, self.action_space.high)
         if not vectorized:
             actions = actions.squeeze(axis=0)

@@ -118,7 +118,11 @@ class RAIF(OffPolicyAlgorithm):
         "MlpPolicy": MlpPolicy,
     }
     policy: RAIFPolicy
-    replay_buffer: SequenceReplayBuffer
+    replay_buffer: SequenceReplayBuffer  # type: ignore[assignment]  # SB3 types it ReplayBuffer
+    replay_buffer_class: type[SequenceReplayBuffer]  # type: ignore[assignment]
+    # None until _setup_model resolves them from the preset.
+    sequence_length: int
+    imagination_horizon: int
 
     def __init__(
         self,
@@ -169,7 +173,7 @@ class RAIF(OffPolicyAlgorithm):
             train_freq=(1, "step"),
             gradient_steps=-1,
             # A switched-off M+ is not built: the plain buffer then (no second ring, no memory).
-            replay_buffer_class=replay_buffer_class
+            replay_buffer_class=replay_buffer_class  # type: ignore[arg-type]
             or (DualSequenceReplayBuffer if use_positive_buffer else SequenceReplayBuffer),
             replay_buffer_kwargs=replay_buffer_kwargs,
             policy_kwargs=policy_kwargs,
@@ -192,9 +196,9 @@ class RAIF(OffPolicyAlgorithm):
             raise ValueError(f"train_ratio must be positive, got {train_ratio}")
         self.actor_lr = actor_lr
         self.critic_lr = critic_lr
-        self.sequence_length = sequence_length
+        self.sequence_length = sequence_length  # type: ignore[assignment]
         self.train_ratio = float(train_ratio)
-        self.imagination_horizon = imagination_horizon
+        self.imagination_horizon = imagination_horizon  # type: ignore[assignment]
         self.gae_lambda = gae_lambda
         self.preset = preset
         self.use_crspp = use_crspp
@@ -245,7 +249,10 @@ class RAIF(OffPolicyAlgorithm):
         ):
             if value is not None:
                 overrides[name] = value
-        return get_preset(self.preset, **overrides)
+        # A loaded model rebuilds from the preset it saved (an earlier version's keeps its semantics,
+        # see Preset.__setstate__), not from today's preset of that name.
+        saved = self.policy_kwargs.get("preset")
+        return get_preset(saved if isinstance(saved, Preset) else self.preset, **overrides)
 
     def _check_policy_kwargs(self) -> None:
         """Every ``policy_kwargs`` key is a preset field or a policy argument (else: which are)."""
@@ -358,12 +365,14 @@ class RAIF(OffPolicyAlgorithm):
         episodes = load_episodes(dataset, observation_space=env_space, action_space=self.action_space)
         counts = {"episodes": 0, "successful": 0, "steps": 0}
         for episode in episodes:
+            assert isinstance(self.action_space, spaces.Box)
             row_format = episode_rows(episode, self.observation_space, self.action_space)
             rows = self.replay_buffer.add_episode(row_format, env_index=0)
             success = label_episode(
                 self.replay_buffer, 0, rows, alpha=self.success_discount, beta=self.failure_decay
             )
             if success and self.use_positive_buffer:
+                assert isinstance(self.replay_buffer, DualSequenceReplayBuffer)
                 self.replay_buffer.add_positive(0, rows)
             counts["episodes"] += 1
             counts["successful"] += int(success)
@@ -454,6 +463,7 @@ class RAIF(OffPolicyAlgorithm):
             starts = np.ones(n_envs, dtype=bool)
         else:
             starts = np.asarray(self._last_episode_starts, dtype=bool)
+        assert self._last_obs is not None
         action, self._latent_state = self.policy.predict(
             self._last_obs, self._latent_state, starts, deterministic=False
         )
@@ -535,7 +545,7 @@ class RAIF(OffPolicyAlgorithm):
                 if np.isfinite(value):
                     self.logger.record_mean(key, value)
         self._n_updates += due
-        if self.use_positive_buffer:
+        if self.use_positive_buffer and isinstance(self.replay_buffer, DualSequenceReplayBuffer):
             self.logger.record("train/positive_buffer_rows", self.replay_buffer.positive.size())
         replayed = self._schedule_updates * self.batch_size * self.sequence_length
         self.logger.record("train/n_updates", self._n_updates_done, exclude="tensorboard")

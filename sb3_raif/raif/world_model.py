@@ -702,7 +702,8 @@ class WorldModel(CompiledMethods, nn.Module):
 
     def reward_dist(self, feat: torch.Tensor) -> TwoHotDist:
         """Reward head ``q(r_t | s_t)``: two-hot over symlog bins, ``.mean()`` is ``(...)``."""
-        return TwoHotDist(self.reward_head(feat), self.bins)
+        bins: Any = self.bins  # a registered buffer (a Tensor)
+        return TwoHotDist(self.reward_head(feat), bins)
 
     def cont_logits(self, feat: torch.Tensor) -> torch.Tensor:
         """Continue head: Bernoulli logit ``(...)`` of ``c_t = 1 - is_terminal``."""

@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections import OrderedDict
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -122,14 +123,14 @@ def _cell(mean: float, std: float, digits: int, best: bool) -> str:
     return f"**{text}**" if best else text
 
 
-def _best(rows: dict[str, dict], key: str, lower: bool) -> float:
+def _best(rows: Mapping[str, dict], key: str, lower: bool) -> float:
     values = [r[f"{key}_mean"] for r in rows.values() if np.isfinite(r[f"{key}_mean"])]
     if not values:
         return float("nan")
     return min(values) if lower else max(values)
 
 
-def format_table2(summary: dict[str, dict[str, dict]], paper: dict[str, Any], window: int = 100) -> str:
+def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, Any], window: int = 100) -> str:
     """Table 2's layout as Markdown, ours and (in italics) the paper's rows."""
     from sb3_raif.envs.suites import suite_of
 

@@ -103,7 +103,9 @@ def run(
     manager.save_path = str(folder)  # the seed's folder, also when resuming
     manager.params_path = str(folder / str(manager.env_name))
     start = time.time()
-    model, _ = manager.setup_experiment()
+    setup = manager.setup_experiment()
+    assert setup is not None, "rl-zoo3 returns no model only when optimizing hyperparameters"
+    model: Any = setup[0]
     if checkpoint is not None and checkpoint.replay_buffer is not None:
         model.load_replay_buffer(checkpoint.replay_buffer)
     has_buffer = hasattr(model, "save_replay_buffer") and getattr(model, "replay_buffer", None) is not None
