@@ -12,7 +12,7 @@ extras = {
     "metaworld": ["metaworld>=3.1.1"],
     "robosuite": ["robosuite>=1.5.2", "h5py"],
     "robotics": ["gymnasium-robotics>=1.4.2"],
-    "zoo": ["rl-zoo3>=2.9.2"],
+    "zoo": ["rl-zoo3>=2.9.2", "seaborn"],  # seaborn: rl-zoo3's plotting scripts import it
     # Ray's core only: its tune/data extras need pyarrow >= 23, which needs numpy 2 (numpy stays < 2
     # for robosuite); the benchmark runs plain Ray tasks.
     "distributed": ["ray>=2.40"],

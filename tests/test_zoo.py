@@ -81,6 +81,7 @@ def test_train_then_enjoy_with_rl_zoo3(workdir, algo, cls, monkeypatch):
     assert type(model) is cls and model.num_timesteps == 400
     assert model._n_updates_done > 0
     assert model.policy.preset.name == "debug" and model.batch_size == 4
+    _check_rl_zoo3_plots_read_the_run(algo, monkeypatch)
     parts = (model.policy.crspp, model.policy.info_gain)
     assert all(p is None for p in parts) if algo == "dreamer" else all(p is not None for p in parts)
 
@@ -99,6 +100,34 @@ def test_train_then_enjoy_with_rl_zoo3(workdir, algo, cls, monkeypatch):
     assert not any(fresh for fresh, _ in calls[1:]), "later calls pass the returned state back"
     starts = [i for i, (_, start) in enumerate(calls) if start.any()]
     assert starts[0] == 0 and len(starts) >= 2, "an episode end marks the next call as a start"
+
+
+def _check_rl_zoo3_plots_read_the_run(algo, monkeypatch):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rl_zoo3.plots.plot_train import plot_train
+
+    shown = []
+    monkeypatch.setattr(plt, "show", lambda: shown.append(plt.gcf()))
+    for axis in ("success", "reward"):
+        sys.argv = [
+            "plot_train",
+            "-a",
+            algo,
+            "-e",
+            "PixelMountainCar-v0",
+            "-f",
+            "logs",
+            "-w",
+            "2",
+            "-y",
+            axis,
+        ]
+        plot_train()
+    assert all(len(figure.axes[0].lines) == 1 for figure in shown), "one curve per run, success and reward"
+    plt.close("all")
 
 
 def test_a_missing_seed_dataset_is_made_first(tmp_path, monkeypatch):
