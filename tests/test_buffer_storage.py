@@ -24,7 +24,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
-from sb3_raif.common import buffers
+from sb3_raif.common import buffer_storage as buffers
 from sb3_raif.common.buffers import ReplayBufferMemoryWarning, SequenceReplayBuffer
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
 
