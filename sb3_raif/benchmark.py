@@ -33,6 +33,11 @@ def _run_remote(spec: dict[str, Any]) -> dict[str, Any]:
     return run(**spec)
 
 
+def _overrides(hyperparams: dict[str, dict[str, Any]], algo: str) -> dict[str, Any]:
+    """The ``-params`` of one algorithm: those for every algorithm (``"*"``), then its own on top."""
+    return {**hyperparams.get("*", {}), **hyperparams.get(algo, {})}
+
+
 def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list[dict[str, Any]]:
     return [
         dict(
@@ -41,7 +46,7 @@ def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list
             seed=seed,
             steps=steps,
             log_folder=os.path.abspath(out),
-            hyperparams=dict(hyperparams.get(algo, {}), **hyperparams.get("*", {})),
+            hyperparams=_overrides(hyperparams, algo),
             checkpoint_freq=checkpoint_freq,
         )
         for env_id in envs
@@ -52,16 +57,13 @@ def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list
 
 def _prepare_seed_data(algos: list[str], envs: list[str], hyperparams: dict) -> None:
     """Make the seed data the runs' hyperparameters name, once per dataset, before the runs start."""
-    import yaml
-
     from sb3_raif.experts.seed_data import ensure_seed_data
-    from sb3_raif.zoo import hyperparams_file
+    from sb3_raif.zoo import hyperparams_block, hyperparams_file
 
     for algo in algos:
-        blocks = yaml.load(hyperparams_file(algo).read_text(), Loader=yaml.UnsafeLoader) or {}
         for env_id in envs:
-            block = blocks.get(env_id, blocks.get("default", {})) or {}
-            dataset = {**block, **hyperparams.get(algo, {}), **hyperparams.get("*", {})}.get("expert_data")
+            block = {**hyperparams_block(hyperparams_file(algo), env_id), **_overrides(hyperparams, algo)}
+            dataset = block.get("expert_data")
             if dataset:
                 ensure_seed_data(env_id, dataset, progress=False)
 

@@ -18,6 +18,7 @@ All functions are batched over arbitrary leading dimensions.
 from __future__ import annotations
 
 import math
+from typing import TypeVar
 
 import torch
 import torch.nn.functional as F
@@ -308,7 +309,51 @@ def _bounded_std(raw_std: torch.Tensor, min_std: float, max_std: float) -> torch
     return (max_std - min_std) * torch.sigmoid(raw_std + 2.0) + min_std
 
 
-class BoundedNormal:
+_G = TypeVar("_G", bound="_BoundedGaussian")
+
+
+class _BoundedGaussian:
+    """A diagonal Gaussian ``N(mean, std)`` with DreamerV3's bounded std: the part both actors share.
+
+    The last dimension is the action dimension; log-densities and entropies are summed over it.
+    """
+
+    def __init__(self, mean: torch.Tensor, raw_std: torch.Tensor, min_std: float, max_std: float) -> None:
+        if mean.shape != raw_std.shape:
+            raise ValueError(f"mean {tuple(mean.shape)} and raw_std {tuple(raw_std.shape)} differ")
+        self.mean = mean
+        self.std = _bounded_std(raw_std, min_std, max_std)
+
+    @classmethod
+    def from_output(cls: type[_G], output: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0) -> _G:
+        """Build from one network output ``(..., 2A)`` split into ``(mean, raw_std)`` halves.
+
+        :param output: ``(..., 2A)`` tensor.
+        :param min_std: lower std bound.
+        :param max_std: upper std bound.
+        """
+        mean, raw_std = output.chunk(2, dim=-1)
+        return cls(mean, raw_std, min_std, max_std)
+
+    def _gaussian_log_prob(self, x: torch.Tensor) -> torch.Tensor:
+        """Per-dimension log-density of ``x`` under ``N(mean, std)`` ``(..., A)``."""
+        z = (x - self.mean) / self.std
+        return -0.5 * z.square() - torch.log(self.std) - _LOG_SQRT_2PI
+
+    def rsample(self) -> torch.Tensor:
+        raise NotImplementedError
+
+    def sample(self) -> torch.Tensor:
+        """Action without gradient ``(..., A)``."""
+        with torch.no_grad():
+            return self.rsample()
+
+    def entropy(self) -> torch.Tensor:
+        """Gaussian entropy ``sum_i (0.5 * log(2 pi e) + log std_i)`` ``(...)`` (eq. 10's ``H[pi]``)."""
+        return (0.5 + _LOG_SQRT_2PI + torch.log(self.std)).sum(-1)
+
+
+class BoundedNormal(_BoundedGaussian):
     """``Normal(tanh(mean), std)``, std in ``[min_std, max_std]``: the actor of the paper's authors.
 
     The authors' code (and DreamerV3) squash only the *mean* into the action bounds; samples are
@@ -329,25 +374,11 @@ class BoundedNormal:
     def __init__(
         self, mean: torch.Tensor, raw_std: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0
     ) -> None:
-        if mean.shape != raw_std.shape:
-            raise ValueError(f"mean {tuple(mean.shape)} and raw_std {tuple(raw_std.shape)} differ")
-        self.mean = torch.tanh(mean)
-        self.std = _bounded_std(raw_std, min_std, max_std)
-
-    @classmethod
-    def from_output(cls, output: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0) -> BoundedNormal:
-        """Build from one network output ``(..., 2A)`` split into ``(mean, raw_std)`` halves."""
-        mean, raw_std = output.chunk(2, dim=-1)
-        return cls(mean, raw_std, min_std, max_std)
+        super().__init__(torch.tanh(mean), raw_std, min_std, max_std)
 
     def rsample(self) -> torch.Tensor:
         """Reparameterised action ``tanh(mean) + std * eps`` ``(..., A)`` (not clipped)."""
         return self.mean + self.std * torch.randn_like(self.mean)
-
-    def sample(self) -> torch.Tensor:
-        """Action without gradient ``(..., A)`` (not clipped)."""
-        with torch.no_grad():
-            return self.rsample()
 
     def sample_and_log_prob(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-density ``((..., A), (...))``."""
@@ -358,16 +389,11 @@ class BoundedNormal:
 
     def log_prob(self, action: torch.Tensor) -> torch.Tensor:
         """Gaussian log-density of ``action`` ``(..., A)``, summed over A (finite everywhere)."""
-        z = (action - self.mean) / self.std
-        return (-0.5 * z.square() - torch.log(self.std) - _LOG_SQRT_2PI).sum(-1)
+        return self._gaussian_log_prob(action).sum(-1)
 
     def mode(self) -> torch.Tensor:
         """Deterministic action ``tanh(mean)`` ``(..., A)``."""
         return self.mean
-
-    def entropy(self) -> torch.Tensor:
-        """Gaussian entropy ``sum_i (0.5 * log(2 pi e) + log std_i)`` ``(...)`` (eq. 10's ``H[pi]``)."""
-        return (0.5 + _LOG_SQRT_2PI + torch.log(self.std)).sum(-1)
 
 
 def _log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
@@ -375,7 +401,7 @@ def _log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
     return 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
 
 
-class BoundedTanhNormal:
+class BoundedTanhNormal(_BoundedGaussian):
     """Tanh-squashed diagonal Gaussian with a bounded std (``preset.actor_dist="tanh_normal"``).
 
     The paper's text describes the action as "tanh-normalized sampled from the Gaussian"; the
@@ -397,40 +423,15 @@ class BoundedTanhNormal:
     def __init__(
         self, mean: torch.Tensor, raw_std: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0
     ) -> None:
-        if mean.shape != raw_std.shape:
-            raise ValueError(f"mean {tuple(mean.shape)} and raw_std {tuple(raw_std.shape)} differ")
-        self.mean = mean
-        self.std = _bounded_std(raw_std, min_std, max_std)
-
-    @classmethod
-    def from_output(
-        cls, output: torch.Tensor, min_std: float = 0.1, max_std: float = 1.0
-    ) -> BoundedTanhNormal:
-        """Build from one network output ``(..., 2A)`` split into ``(mean, raw_std)`` halves.
-
-        :param output: ``(..., 2A)`` tensor.
-        :param min_std: lower std bound.
-        :param max_std: upper std bound.
-        """
-        mean, raw_std = output.chunk(2, dim=-1)
-        return cls(mean, raw_std, min_std, max_std)
-
-    def _normal_log_prob(self, u: torch.Tensor) -> torch.Tensor:
-        z = (u - self.mean) / self.std
-        return -0.5 * z.square() - torch.log(self.std) - _LOG_SQRT_2PI
+        super().__init__(mean, raw_std, min_std, max_std)
 
     def _log_prob_pre_tanh(self, u: torch.Tensor) -> torch.Tensor:
         # Change of variables a = tanh(u): log pi(a) = log N(u) - log|da/du| = log N(u) - log(1 - a^2).
-        return (self._normal_log_prob(u) - _log_one_minus_tanh_sq(u)).sum(-1)
+        return (self._gaussian_log_prob(u) - _log_one_minus_tanh_sq(u)).sum(-1)
 
     def rsample(self) -> torch.Tensor:
         """Reparameterised action ``tanh(mean + std * eps)`` of shape ``(..., A)``."""
         return torch.tanh(self.mean + self.std * torch.randn_like(self.mean))
-
-    def sample(self) -> torch.Tensor:
-        """Action without gradient, shape ``(..., A)``."""
-        with torch.no_grad():
-            return self.rsample()
 
     def sample_and_log_prob(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Reparameterised action and its log-probability, computed from the pre-tanh sample.
@@ -467,4 +468,4 @@ class BoundedTanhNormal:
 
         :return: ``(...)`` tensor.
         """
-        return (0.5 + _LOG_SQRT_2PI + torch.log(self.std)).sum(-1)
+        return super().entropy()

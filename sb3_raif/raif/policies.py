@@ -250,14 +250,20 @@ class RAIFPolicy(BasePolicy):
             metrics.update(ig_metrics)
             metrics["ig/grad_norm"] = float(ig_norm)
             optimizers.append(self.info_gain_optimizer)
-        self.skipped_terms = nonfinite_terms(metrics)
-        if self.skipped_terms:
-            for optimizer in optimizers:
-                optimizer.zero_grad(set_to_none=True)
-        else:
-            for optimizer in optimizers:
-                optimizer.step()
+        self._step_if_finite(optimizers, metrics)
         return starts, metrics
+
+    def _step_if_finite(self, optimizers: list[th.optim.Optimizer], metrics: dict[str, float]) -> bool:
+        """Step ``optimizers`` unless a loss, term or gradient norm in ``metrics`` is nan or inf
+        (then drop their gradients and record the terms in :attr:`skipped_terms`); return whether
+        they stepped."""
+        self.skipped_terms = nonfinite_terms(metrics)
+        for optimizer in optimizers:
+            if self.skipped_terms:
+                optimizer.zero_grad(set_to_none=True)
+            else:
+                optimizer.step()
+        return not self.skipped_terms
 
     def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
         """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - ig_scale * IG`` with the preset's
@@ -360,15 +366,8 @@ class RAIFPolicy(BasePolicy):
             self.behavior.critic_parameters(), p.critic_clip
         )
         metrics.update(tensors_to_floats(extra))
-        self.skipped_terms = nonfinite_terms(metrics)
-        if self.skipped_terms:
-            # Keep the last good state: no step, and the return normaliser as it was.
-            normalizer.load_state_dict(normalizer_state)
-            for optimizer in optimizers:
-                optimizer.zero_grad(set_to_none=True)
-        else:
-            for optimizer in optimizers:
-                optimizer.step()
+        if not self._step_if_finite(optimizers, metrics):
+            normalizer.load_state_dict(normalizer_state)  # keep the last good state
         return metrics, traj
 
     def set_training_mode(self, mode: bool) -> None:

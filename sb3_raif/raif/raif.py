@@ -238,15 +238,9 @@ class RAIF(OffPolicyAlgorithm):
             raise ValueError(
                 f"{clash} are RAIF arguments, not policy_kwargs: pass RAIF({clash[0]}=...) instead"
             )
-        for name, value in (
-            ("batch_size", self._requested_batch_size),
-            ("sequence_length", self.sequence_length),
-            ("imagination_horizon", self.imagination_horizon),
-            ("actor_lr", self.actor_lr),
-            ("critic_lr", self.critic_lr),
-            ("gamma", self.gamma),
-            ("gae_lambda", self.gae_lambda),
-        ):
+        for name in _CONSTRUCTOR_FIELDS:
+            # batch_size itself is SB3's attribute, resolved below; what was asked for is kept apart.
+            value = self._requested_batch_size if name == "batch_size" else getattr(self, name)
             if value is not None:
                 overrides[name] = value
         # A loaded model rebuilds from the preset it saved (an earlier version's keeps its semantics,

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["ALGOS", "HYPERPARAMS_DIR", "hyperparams_file", "register_algos"]
+__all__ = ["ALGOS", "HYPERPARAMS_DIR", "hyperparams_block", "hyperparams_file", "register_algos"]
 
 #: The folder of the hyperparameter files that come with the package.
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "hyperparams"
@@ -37,6 +37,15 @@ def hyperparams_file(algo: str) -> Path:
         f"no hyperparameter file for {algo!r}: looked at {', '.join(map(str, candidates))}; this package "
         f"has {', '.join(known)} (pass --conf-file PATH, an rl-zoo3 style .yml)"
     )
+
+
+def hyperparams_block(conf_file: str | Path, env_id: str) -> dict:
+    """The block of ``env_id`` in an rl-zoo3 hyperparameter file (else its ``default`` block, or {})."""
+    import yaml
+
+    with open(conf_file) as handle:
+        blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
+    return dict(blocks.get(env_id, blocks.get("default", {})) or {})
 
 
 def register_algos() -> None:

@@ -26,7 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from sb3_raif.zoo import hyperparams_file, register_algos
+from sb3_raif.zoo import hyperparams_block, hyperparams_file, register_algos
 
 USAGE = "usage: python -m sb3_raif.zoo {train,enjoy} [rl-zoo3 flags] (see python -m rl_zoo3.train --help)"
 
@@ -56,7 +56,6 @@ def with_defaults(command: str, args: list[str]) -> list[str]:
 
 def _seed_data_of(args: list[str]) -> tuple[str, str] | None:
     """``(env id, dataset)`` when the run's hyperparameters name seed data, else None."""
-    import yaml
     from rl_zoo3.utils import StoreDict
 
     parser = argparse.ArgumentParser(add_help=False)
@@ -67,9 +66,7 @@ def _seed_data_of(args: list[str]) -> tuple[str, str] | None:
     known, _ = parser.parse_known_args(args)
     if known.trained_agent or not known.conf_file:
         return None  # a continued run has its data in its replay buffer
-    with open(known.conf_file) as handle:
-        blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
-    block = blocks.get(known.env, blocks.get("default", {})) or {}
+    block = hyperparams_block(known.conf_file, known.env)
     dataset = known.hyperparams.get("expert_data", block.get("expert_data"))
     return (known.env, dataset) if dataset else None
 
