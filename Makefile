@@ -8,14 +8,14 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 
-.PHONY: install test test-slow lint format demo bench speed clean
+.PHONY: install test test-slow lint format docs demo bench speed clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip setuptools wheel
 
 $(STAMP): $(BIN)/python setup.py constraints.txt
-	$(BIN)/pip install -c constraints.txt -e '.[all,test]'
+	$(BIN)/pip install -c constraints.txt -e '.[all,test,docs]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -35,6 +35,10 @@ format: $(STAMP)
 	$(BIN)/ruff check --fix .
 	$(BIN)/ruff format .
 
+# The documentation site (Sphinx); every warning is an error.
+docs: $(STAMP)
+	$(BIN)/sphinx-build -W --keep-going -q -b html docs docs/_build/html
+
 demo: $(STAMP)
 	$(BIN)/python -m sb3_raif.envs.showcase --out demo_output/env_contact_sheet.png
 	$(BIN)/python -m sb3_raif.demo --out demo_output
@@ -46,4 +50,4 @@ speed: $(STAMP)
 	$(BIN)/python benchmarks/speed.py
 
 clean:
-	rm -rf $(VENV) demo_output .pytest_cache .ruff_cache
+	rm -rf $(VENV) demo_output docs/_build .pytest_cache .ruff_cache

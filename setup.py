@@ -17,9 +17,12 @@ extras = {
     # for robosuite); the benchmark runs plain Ray tasks.
     "distributed": ["ray>=2.40"],
     "data": ["minari[hdf5]>=0.5.0"],
+    # TensorBoard's add_video (OpenLoopPredictionCallback) imports moviepy.editor, gone in moviepy 2.
+    "video": ["moviepy>=1.0.3,<2"],
+    "docs": ["sphinx>=8", "sphinx-rtd-theme>=3", "myst-parser>=4"],
     "test": ["pytest>=8", "pytest-xdist", "hypothesis", "ruff", "pytest-timeout", "mypy"],
 }
-extras["all"] = sorted({req for name, reqs in extras.items() if name != "test" for req in reqs})
+extras["all"] = sorted({req for name, reqs in extras.items() if name not in ("test", "docs") for req in reqs})
 
 setup(
     name="sb3-raif",

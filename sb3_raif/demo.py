@@ -6,8 +6,10 @@ Usage: ``python -m sb3_raif.demo [--out demo_output] [--steps N] [--preset tiny]
 2. about 1,000 steps of its episodes recorded from pixels as a Minari dataset (reused),
 3. RAIF (all R-AIF parts on) trained on ``sb3_raif/PixelMountainCar-v0`` from that seed data, with a
    per-episode CSV (reused when the saved model has finished its budget),
-4. the ACR / R-S / SR table, a learning-curve PNG and a goal-image strip (observations above, the
-   agent's preferred images, decoded from CRSPP, below).
+4. the ACR / R-S / SR table, a learning-curve PNG, and for one episode the trained agent plays a
+   goal-image strip (observations above the agent's preferred images, decoded from CRSPP, the
+   paper's Figure 3) and its open-loop prediction (real frames, the world model's frames after 5
+   context frames, their difference).
 """
 
 from __future__ import annotations
@@ -18,8 +20,6 @@ import os
 import time
 from collections import OrderedDict
 from pathlib import Path
-
-import numpy as np
 
 PIXEL_ID = "sb3_raif/PixelMountainCar-v0"
 STATE_ID = "sb3_raif/PixelMountainCar-State-v0"
@@ -73,26 +73,21 @@ def _report(out: Path, csv_path: Path) -> None:
     print(f"      learning curve: {plot_learning_curves(groups, out / 'learning_curve.png')}")
 
 
-def goal_image_strip(model, dataset: str, path: Path, frames: int = 10) -> Path:
-    """Observations of a seed episode (top) and the agent's preferred images for them (bottom)."""
-    import cv2
+def pictures(model, out: Path, seed: int = 0) -> tuple[Path, Path]:
+    """Figure 3 and the open-loop prediction for one episode the trained agent plays (its mode)."""
+    import gymnasium as gym
 
-    from sb3_raif.common.datasets import load_episodes
+    from sb3_raif.raif.figures import open_loop_strip, preference_strip, record_episode, write_png
 
-    episode = load_episodes(dataset)[0]
-    obs = episode["observations"]
-    goals = model.preferred_images(obs)
-    key = next(iter(goals))
-    seen = obs if not isinstance(obs, dict) else obs[key]
-    idx = np.linspace(0, len(seen) - 1, min(frames, len(seen))).round().astype(int)
-    scale = 2
-    top = np.concatenate([seen[i] for i in idx], axis=1)
-    bottom = np.concatenate([goals[key][i] for i in idx], axis=1)
-    strip = np.concatenate([top, bottom], axis=0)
-    strip = cv2.resize(strip, None, fx=scale, fy=scale, interpolation=cv2.INTER_NEAREST)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    cv2.imwrite(str(path), strip[..., ::-1])
-    return path
+    env = gym.make(PIXEL_ID)
+    try:
+        episode = record_episode(model, env, deterministic=True, seed=seed)
+    finally:
+        env.close()
+    goals = model.preferred_images(episode.observations)
+    goal_png = write_png(preference_strip(episode.observations, goals), out / "goal_images.png")
+    open_png = write_png(open_loop_strip(model, episode), out / "open_loop_prediction.png")
+    return goal_png, open_png
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -113,7 +108,8 @@ def main(argv: list[str] | None = None) -> None:
     dataset = _seed_data(args.seed_steps, args.seed)
     model, csv_path = _train(out, dataset, args.steps, args.preset, args.seed)
     _report(out, csv_path)
-    print(f"      goal images: {goal_image_strip(model, dataset, out / 'goal_images.png')}")
+    goal_png, open_png = pictures(model, out, args.seed)
+    print(f"      goal images: {goal_png}; open-loop prediction: {open_png}")
     print(f"demo finished in {time.time() - start:.0f} s")
 
 

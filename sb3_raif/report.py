@@ -28,6 +28,10 @@ R-S needs the per-step reward offset: ``--offset``, else the ``offset`` of the C
 Example::
 
     python -m sb3_raif.report logs/raif_mc logs/dreamer_mc --out reports/mc
+
+``python -m sb3_raif.report preferences MODEL ENV --out FILE.png`` draws the paper's Figure 3 for a
+saved RAIF: the model plays one episode of ``ENV`` and the PNG shows evenly spaced observations
+(top) over CRSPP's goal images for them (bottom), per camera (:mod:`sb3_raif.raif.figures`).
 """
 
 from __future__ import annotations
@@ -229,8 +233,67 @@ def _is_zoo_folder(path: Path) -> bool:
     return path.is_dir() and any(path.glob("*/*_*/*monitor.csv"))
 
 
+def preferences_main(argv: list[str]) -> int:
+    """``python -m sb3_raif.report preferences MODEL ENV --out FILE.png``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_raif.report preferences",
+        description="The paper's Figure 3 for a saved model: observations of one episode over the "
+        "goal images CRSPP decodes for them.",
+    )
+    parser.add_argument(
+        "model", help="a saved RAIF .zip (model.save, the zoo's best_model.zip, a checkpoint)"
+    )
+    parser.add_argument(
+        "env", help="gymnasium env id with the model's observation space, e.g. sb3_raif/PixelMountainCar-v0"
+    )
+    parser.add_argument("--out", default="preferences.png", help="output PNG (preferences.png)")
+    parser.add_argument(
+        "--mode", choices=("posterior", "open_loop"), default="posterior",
+        help="posterior: a goal per observation; open_loop: 5 context steps, then the preference rollout",
+    )  # fmt: skip
+    parser.add_argument("--frames", type=int, default=10, help="columns: evenly spaced time steps (10)")
+    parser.add_argument("--scale", type=int, default=2, help="pixel upscaling factor (2)")
+    parser.add_argument("--max-steps", type=int, default=None, help="cut the episode after this many steps")
+    parser.add_argument("--seed", type=int, default=0, help="env reset seed (0)")
+    parser.add_argument(
+        "--stochastic", action="store_true", help="sample actions instead of the actor's mode"
+    )
+    parser.add_argument("--device", default="auto", help="torch device (auto)")
+    args = parser.parse_args(argv)
+    import gymnasium as gym
+
+    import sb3_raif
+    from sb3_raif.raif.figures import preference_figure
+
+    try:
+        env = gym.make(args.env)
+    except gym.error.Error as error:
+        print(f"error: cannot make env {args.env!r}: {error}", file=sys.stderr)
+        return 2
+    try:
+        model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
+        path, success = preference_figure(
+            model, env, args.out, args.mode, args.frames, args.scale,
+            deterministic=not args.stochastic, max_steps=args.max_steps, seed=args.seed,
+        )  # fmt: skip
+    except (ValueError, FileNotFoundError, KeyError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    finally:
+        env.close()
+    print(f"wrote {path} (episode {'succeeded' if success else 'did not succeed'})")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m sb3_raif.report", description=__doc__.split("\n")[0])
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["preferences"]:
+        return preferences_main(argv[1:])
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_raif.report",
+        description=__doc__.split("\n")[0],
+        epilog="python -m sb3_raif.report preferences MODEL ENV --out FILE.png: a model's Figure-3 strip",
+    )
     parser.add_argument("inputs", nargs="+", help="run directories or episode CSVs (NAME=PATH names a group)")
     parser.add_argument(
         "--out", default="report", help="output folder for table.md, table.csv, learning_curves.png"

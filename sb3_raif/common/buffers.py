@@ -719,14 +719,18 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         """:return: total number of valid windows of ``seq_len`` rows over all envs."""
         return int(self.valid_window_counts(seq_len).sum())
 
-    def sample_indices(self, batch_size: int, seq_len: int) -> tuple[np.ndarray, np.ndarray]:
+    def sample_indices(
+        self, batch_size: int, seq_len: int, rng: np.random.Generator | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Draw windows uniformly over all valid (env, start) pairs.
 
         Uses the buffer's own generator (seeded from numpy's global one when the buffer was built,
-        saved with the buffer).
+        saved with the buffer) unless ``rng`` is given.
 
         :param batch_size: number of windows ``B``
         :param seq_len: window length ``T``
+        :param rng: a generator to draw with instead, leaving the buffer's own stream (and so the
+            training batches) untouched, e.g. for logging callbacks
         :return: env indices ``(B,)`` and ring row indices ``(B, T)``
         """
         if not isinstance(batch_size, (int, np.integer)) or batch_size < 1:
@@ -740,7 +744,7 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
             )
         # Uniform over the union of all envs' windows: draw a global window number, then map it to
         # (env, offset) through the cumulative counts.
-        window = self._rng.integers(0, total, size=batch_size)
+        window = (self._rng if rng is None else rng).integers(0, total, size=batch_size)
         cum = np.cumsum(counts)
         env_inds = np.searchsorted(cum, window, side="right")
         offset = window - (cum[env_inds] - counts[env_inds])
@@ -750,7 +754,11 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         return env_inds.astype(np.int64), counters % self.buffer_size
 
     def sample(  # type: ignore[override]
-        self, batch_size: int, seq_len: int, env: VecNormalize | None = None
+        self,
+        batch_size: int,
+        seq_len: int,
+        env: VecNormalize | None = None,
+        rng: np.random.Generator | None = None,
     ) -> SequenceSamples:
         """Sample ``batch_size`` windows of ``seq_len`` consecutive rows.
 
@@ -760,9 +768,10 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         :param batch_size: ``B``
         :param seq_len: ``T``
         :param env: optional VecNormalize to normalise observations and rewards with
+        :param rng: draw with this generator instead of the buffer's own (see :meth:`sample_indices`)
         :return: a :class:`SequenceSamples` of tensors on ``self.device``
         """
-        env_inds, rows = self.sample_indices(batch_size, seq_len)
+        env_inds, rows = self.sample_indices(batch_size, seq_len, rng)
         flat = rows * self.n_envs + env_inds[:, None]
         return self._get_samples(flat, env=env)
 

@@ -27,6 +27,7 @@ from sb3_raif.common.buffers import SequenceReplayBuffer
 from sb3_raif.common.dual_buffer import RAIF_EXTRA_KEYS, DualSequenceReplayBuffer
 from sb3_raif.common.performance import resolve_precision, tune_cpu
 from sb3_raif.common.presets import Preset, get_preset
+from sb3_raif.raif import visualization
 from sb3_raif.raif.callbacks import ImaginationCallback, SelfRevisionCallback
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
 from sb3_raif.raif.self_revision import label_episode
@@ -408,17 +409,22 @@ class RAIF(OffPolicyAlgorithm):
         """
         return self.policy.predict(observation, state, episode_start, deterministic)
 
-    @th.no_grad()
     def preferred_images(
         self,
         observations: np.ndarray | dict[str, np.ndarray],
         episode_start: np.ndarray | None = None,
+        mode: str = "posterior",
+        context: int = 5,
     ) -> dict[str, np.ndarray]:
         """The agent's goal images (the paper's Figure 3): CRSPP states decoded by the world model.
 
         :param observations: a sequence of ``T`` observations as the env gives them (``(T, H, W, 3)``
             images, or a dict of such arrays per camera)
         :param episode_start: ``(T,)`` bool, where a new episode starts (default: only at ``t = 0``)
+        :param mode: ``"posterior"``: the CRSPP posterior mode of every observation (one goal per
+            step); ``"open_loop"``: the posterior over ``context`` steps, then the preference rollout
+            (eq. 7-8), as the authors' report (:func:`sb3_raif.raif.visualization.preferred_images`)
+        :param context: observations filtered before the rollout (``"open_loop"`` only)
         :return: ``{camera: (T, H, W, 3) uint8}``, one preferred image per time step and camera
         """
         if self.policy.crspp is None:
@@ -431,16 +437,8 @@ class RAIF(OffPolicyAlgorithm):
         if starts.shape != (length,):
             raise ValueError(f"episode_start must have shape ({length},), got {starts.shape}")
         starts[0] = True  # the sequence starts a filtering run, whatever came before it
-        self.policy.set_training_mode(False)
-        world_model = self.policy.world_model
-        embed = world_model.encode_obs(obs)[None]  # (1, T, E)
-        is_first = th.as_tensor(starts, dtype=th.float32, device=self.device)[None]
-        feat = self.policy.crspp.preferred_feat(embed, is_first)
-        decoded = world_model.decoder(feat[0])
-        return {
-            key: world_model.images_to_uint8(decoded[key]).permute(0, 2, 3, 1).cpu().numpy()
-            for key in world_model.image_keys
-        }
+        is_first = th.as_tensor(starts, dtype=th.float32, device=self.device)
+        return visualization.preferred_images(self.policy, obs, is_first, mode=mode, context=context)
 
     def _sample_action(
         self,
