@@ -21,7 +21,8 @@ extensions = [
     "sphinx.ext.viewcode",
 ]
 source_suffix = {".rst": "restructuredtext", ".md": "markdown"}
-exclude_patterns = ["_build"]
+# results/: report files (table.md) that results.md shows; not pages of their own.
+exclude_patterns = ["_build", "results/**/*.md"]
 # The Markdown pages are also read on GitHub: headings get anchors for cross-page links.
 myst_heading_anchors = 3
 myst_enable_extensions = ["colon_fence"]

@@ -36,7 +36,7 @@ def _seed_data(steps: int, seed: int) -> str:
     return ensure_seed_data(PIXEL_ID, DATASET_ID, steps=steps, seed=seed)
 
 
-def _train(out: Path, dataset: str, steps: int, preset: str, seed: int):
+def _train(out: Path, dataset: str, steps: int, preset: str, seed: int, actor_dist: str | None = None):
     import gymnasium as gym
 
     from sb3_raif import RAIF
@@ -47,19 +47,40 @@ def _train(out: Path, dataset: str, steps: int, preset: str, seed: int):
     env = gym.make(PIXEL_ID)
     if model_path.exists() and state_path.exists():
         done = json.loads(state_path.read_text())
-        if done.get("steps") == steps and done.get("preset") == preset:
+        if (
+            done.get("steps") == steps
+            and done.get("preset") == preset
+            and done.get("actor_dist") == actor_dist
+        ):
             print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
             return RAIF.load(model_path, env=env), csv_path
     print(f"[3/4] training RAIF ({preset}) on {PIXEL_ID} for {steps} env steps from the seed data")
     if csv_path.exists():
         csv_path.unlink()  # a new run: the CSV must describe this run only
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    model = RAIF("MultiCamPolicy", env, preset=preset, expert_data=dataset, seed=seed, verbose=0)
+    policy_kwargs = {} if actor_dist is None else {"actor_dist": actor_dist}
+    model = RAIF(
+        "MultiCamPolicy",
+        env,
+        preset=preset,
+        expert_data=dataset,
+        seed=seed,
+        verbose=0,
+        policy_kwargs=policy_kwargs,
+    )
     start = time.time()
     model.learn(steps, callback=EpisodeMetricsCallback(csv_path, env_id=PIXEL_ID), progress_bar=True)
     model.save(model_path)
     state_path.write_text(
-        json.dumps({"steps": steps, "preset": preset, "seed": seed, "seconds": round(time.time() - start)})
+        json.dumps(
+            {
+                "steps": steps,
+                "preset": preset,
+                "seed": seed,
+                "actor_dist": actor_dist,
+                "seconds": round(time.time() - start),
+            }
+        )
     )
     return model, csv_path
 
@@ -99,6 +120,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed-steps", type=int, default=1000, help="expert steps in the seed dataset")
     parser.add_argument("--preset", default="tiny")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--actor-dist",
+        choices=("tanh_normal", "normal"),
+        default=None,
+        help="the actor distribution (default: the preset's, tanh_normal; normal: the authors' code's)",
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -106,7 +133,7 @@ def main(argv: list[str] | None = None) -> None:
     os.environ.setdefault("MINARI_DATASETS_PATH", str((out / "datasets").resolve()))
     start = time.time()
     dataset = _seed_data(args.seed_steps, args.seed)
-    model, csv_path = _train(out, dataset, args.steps, args.preset, args.seed)
+    model, csv_path = _train(out, dataset, args.steps, args.preset, args.seed, args.actor_dist)
     _report(out, csv_path)
     goal_png, open_png = pictures(model, out, args.seed)
     print(f"      goal images: {goal_png}; open-loop prediction: {open_png}")

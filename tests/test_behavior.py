@@ -58,7 +58,7 @@ def test_imagine_shapes():
     assert traj["feat"].shape == (horizon + 1, n, wm.feat_size)
     assert traj["action"].shape == (horizon, n, A)
     assert traj["policy_entropy"].shape == (horizon, n)
-    # Normal(tanh(mean), std) samples, as the actor drew them (the RSSM clips its own input)
+    # the actor's samples as it drew them (the RSSM clips its own input)
     assert torch.isfinite(traj["action"]).all()
     torch.testing.assert_close(traj["stoch"].sum(-1), torch.ones(horizon + 1, n, s))
     with pytest.raises(ValueError, match="flattened"):

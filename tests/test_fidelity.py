@@ -21,6 +21,7 @@ from sb3_raif.raif.preference import CRSPP
 from sb3_raif.raif.world_model import WorldModel
 
 DEBUG = get_preset("debug")
+AUTHORS_ACTOR = DEBUG.replace(actor_dist="normal")
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
 
@@ -48,8 +49,18 @@ def _refresh_grad_norm(actor: Actor, feat: torch.Tensor, action: float) -> float
     return norm
 
 
-def test_actor_is_the_authors_normal_of_tanh_mean():
+def test_default_actor_is_the_papers_tanh_normal():
+    """The paper's "tanh-normalized" Gaussian sample (docs/raif.md has the measurements)."""
     actor, feat = _actor_with_mean(0.3)
+    dist = actor(feat)
+    assert DEBUG.actor_dist == "tanh_normal" and isinstance(dist, BoundedTanhNormal)
+    torch.testing.assert_close(dist.mode(), torch.full((16, 1), 0.3), atol=1e-2, rtol=0)
+    samples = dist.sample()
+    assert (samples.abs() < 1).all()
+
+
+def test_authors_actor_option_is_a_normal_of_tanh_mean():
+    actor, feat = _actor_with_mean(0.3, AUTHORS_ACTOR)
     dist = actor(feat)
     assert isinstance(dist, BoundedNormal)
     torch.testing.assert_close(dist.mode(), torch.full((16, 1), 0.3), atol=1e-2, rtol=0)
@@ -64,22 +75,21 @@ def test_actor_is_the_authors_normal_of_tanh_mean():
 @pytest.mark.parametrize("bound", [1.0, -1.0])
 def test_refresh_on_saturated_expert_actions_is_no_steeper_than_inside(bound):
     # Mode 0.3 * bound: the bound is 0.7 away, and so is the interior action 0.3 * bound - 0.7 * bound.
-    actor, feat = _actor_with_mean(0.3 * bound)
+    actor, feat = _actor_with_mean(0.3 * bound, AUTHORS_ACTOR)
     at_bound = _refresh_grad_norm(actor, feat, bound)
     inside = _refresh_grad_norm(actor, feat, -0.4 * bound)
     assert at_bound <= inside * (1 + 1e-4), (at_bound, inside)
 
 
-def test_tanh_normal_option_scores_bounds_through_atanh():
-    """The option kept for comparison: a saturated action is many times steeper than an interior one."""
-    preset = DEBUG.replace(actor_dist="tanh_normal")
-    actor, feat = _actor_with_mean(0.3, preset)
+def test_tanh_normal_scores_bounds_through_atanh():
+    """What the authors' distribution avoids: a saturated action is far steeper than an interior one."""
+    actor, feat = _actor_with_mean(0.3)
     assert isinstance(actor(feat), BoundedTanhNormal)
     assert _refresh_grad_norm(actor, feat, 1.0) > 5 * _refresh_grad_norm(actor, feat, -0.4)
 
 
 def test_acting_clips_samples_to_the_bounds():
-    actor, feat = _actor_with_mean(0.95)
+    actor, feat = _actor_with_mean(0.95, AUTHORS_ACTOR)
     samples = actor(feat.repeat(64, 1)).sample()
     assert (samples.abs() > 1).any(), "Normal(tanh(mean), std) samples leave the bounds"
     acted = actor.act(feat.repeat(64, 1))
@@ -236,9 +246,9 @@ def test_a_loaded_model_rebuilds_from_its_saved_preset(tmp_path, monkeypatch):
 
     model = RAIF("MultiCamPolicy", ENV_ID, preset="debug", learning_starts=64, buffer_size=1000, seed=0)
     model.save(tmp_path / "m")
-    monkeypatch.setitem(presets.PRESETS, "debug", presets.PRESETS["debug"].replace(actor_dist="tanh_normal"))
+    monkeypatch.setitem(presets.PRESETS, "debug", presets.PRESETS["debug"].replace(actor_dist="normal"))
     loaded = RAIF.load(tmp_path / "m")
-    assert loaded.policy.preset.actor_dist == "normal", "the preset it was trained with, not today's"
+    assert loaded.policy.preset.actor_dist == "tanh_normal", "the preset it was trained with, not today's"
     assert isinstance(
-        loaded.policy.behavior.actor(torch.zeros(1, loaded.policy.world_model.feat_dim)), BoundedNormal
+        loaded.policy.behavior.actor(torch.zeros(1, loaded.policy.world_model.feat_dim)), BoundedTanhNormal
     )

@@ -130,6 +130,9 @@ def test_callbacks_reject_bad_arguments_and_models():
     sac = SAC("MlpPolicy", "Pendulum-v1", buffer_size=100)
     with pytest.raises(TypeError, match="RAIF or Dreamer"):
         OpenLoopPredictionCallback().init_callback(sac)
+    vectors = RAIF("MlpPolicy", "sb3_raif/PixelMountainCar-State-v0", **FAST)
+    with pytest.raises(ValueError, match="vectors only"):
+        OpenLoopPredictionCallback().init_callback(vectors)
     baseline = RAIF("MultiCamPolicy", ENV_ID, use_crspp=False, **FAST)
     with pytest.raises(ValueError, match="use_crspp=False"):
         PreferredImagesCallback().init_callback(baseline)

@@ -8,9 +8,10 @@ the paper) and behaviour learning (eq. 6-10) are built:
   reward head and the critic.
 * :class:`OneHotDist`: the discrete latent (``stoch`` categoricals of ``classes`` each) with 1 %
   uniform mixing and straight-through gradients, and :func:`kl_categorical` for KL balancing.
-* :class:`BoundedNormal`: the continuous actor ``pi(a|s)`` of the paper's authors and DreamerV3,
-  ``Normal(tanh(mean), std)`` with the std bounded to ``[min_std, max_std]`` (the default), and
-  :class:`BoundedTanhNormal`, a tanh-squashed Gaussian with the same std bound (an option).
+* the continuous actor ``pi(a|s)``: :class:`BoundedTanhNormal`, the paper's tanh-squashed
+  Gaussian with the std bounded to ``[min_std, max_std]`` (the default), and :class:`BoundedNormal`,
+  the authors' code's and DreamerV3's ``Normal(tanh(mean), std)`` with the same std bound (an
+  option).
 
 All functions are batched over arbitrary leading dimensions.
 """
@@ -354,7 +355,9 @@ class _BoundedGaussian:
 
 
 class BoundedNormal(_BoundedGaussian):
-    """``Normal(tanh(mean), std)``, std in ``[min_std, max_std]``: the actor of the paper's authors.
+    """``Normal(tanh(mean), std)``, std in ``[min_std, max_std]``: the actor of the authors' code.
+
+    ``preset.actor_dist="normal"``; the default is :class:`BoundedTanhNormal`, as the paper's text.
 
     The authors' code (and DreamerV3) squash only the *mean* into the action bounds; samples are
     plain Gaussian, may leave ``[-1, 1]`` and are clipped where they meet the env (the world model's
@@ -402,11 +405,12 @@ def _log_one_minus_tanh_sq(u: torch.Tensor) -> torch.Tensor:
 
 
 class BoundedTanhNormal(_BoundedGaussian):
-    """Tanh-squashed diagonal Gaussian with a bounded std (``preset.actor_dist="tanh_normal"``).
+    """Tanh-squashed diagonal Gaussian with a bounded std (``preset.actor_dist="tanh_normal"``, default).
 
-    The paper's text describes the action as "tanh-normalized sampled from the Gaussian"; the
-    authors' code uses :class:`BoundedNormal` instead, which is the default. Samples here always lie
-    inside the bounds, but actions on a bound are scored through ``atanh(1 - 1e-6)``.
+    The paper's text describes the action as "tanh-normalized sampled from the Gaussian": this
+    class, the default. The authors' code uses :class:`BoundedNormal` instead
+    (``actor_dist="normal"``). Samples here always lie inside the bounds, but actions on a bound
+    are scored through ``atanh(1 - 1e-6)`` (in the actor refresh, eq. 10).
 
     ``std = (max_std - min_std) * sigmoid(raw_std + 2) + min_std`` (DreamerV3's bounded normal; the
     ``+2`` starts the std near ``max_std``). Actions are ``a = tanh(u)``, ``u ~ N(mean, std)``,

@@ -94,8 +94,10 @@ class Preset:
 
     Behaviour (eq. 6-10):
 
-    :param actor_dist: ``"normal"`` (the authors' and DreamerV3's ``Normal(tanh(mean), std)``,
-        samples clipped where they meet the env) or ``"tanh_normal"`` (a tanh-squashed normal).
+    :param actor_dist: ``"tanh_normal"`` (default: the paper's "tanh-normalized" Gaussian sample,
+        a tanh-squashed normal) or ``"normal"`` (the authors' code and DreamerV3:
+        ``Normal(tanh(mean), std)``, samples clipped where they meet the env); ``docs/raif.md``
+        has the measurements behind the default.
     :param actor_min_std: lower std bound of the actor (0.1).
     :param actor_max_std: upper std bound of the actor (1.0).
     :param actor_entropy: eta, weight of the policy entropy ``H[pi]`` (3e-4).
@@ -170,7 +172,7 @@ class Preset:
     bins_high: float = 20.0
     action_clip: float = 1.0
     # behaviour
-    actor_dist: str = "normal"
+    actor_dist: str = "tanh_normal"
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
     actor_entropy: float = 3e-4

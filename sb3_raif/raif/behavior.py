@@ -63,9 +63,9 @@ ACTOR_DISTS: dict[str, type[BoundedNormal] | type[BoundedTanhNormal]] = {
 class Actor(nn.Module):
     """Policy ``pi_psi(a | s)``: MLP on the model feature -> the ``preset.actor_dist`` distribution.
 
-    ``"normal"`` (default, the authors' code and DreamerV3): :class:`BoundedNormal`,
-    ``Normal(tanh(mean), std)``, samples clipped to the bounds only where they meet the env;
-    ``"tanh_normal"``: :class:`BoundedTanhNormal`, samples inside ``(-1, 1)``.
+    ``"tanh_normal"`` (default, the paper's text): :class:`BoundedTanhNormal`, samples inside
+    ``(-1, 1)``; ``"normal"`` (the authors' code and DreamerV3): :class:`BoundedNormal`,
+    ``Normal(tanh(mean), std)``, samples clipped to the bounds only where they meet the env.
 
     :param feat_dim: model feature size ``deter + stoch * classes``.
     :param action_dim: action size A (the env's bounds map to ``[-1, 1]^A``).

@@ -54,12 +54,14 @@ class _ReplayPictureCallback(BaseCallback):
         self.n_logged = 0
 
     def _init_callback(self) -> None:
-        policy = getattr(self.model, "policy", None)
-        if getattr(policy, "world_model", None) is None:
+        world_model = getattr(getattr(self.model, "policy", None), "world_model", None)
+        if world_model is None:
             raise TypeError(
                 f"{type(self).__name__} needs a RAIF or Dreamer model (a world model to decode), "
                 f"got {type(self.model).__name__}"
             )
+        if not world_model.image_keys:
+            raise ValueError(f"{type(self).__name__} draws camera images; this model observes vectors only")
 
     def _window(self, batch_size: int, length: int) -> SequenceSamples | None:
         """``batch_size`` replayed windows of ``length`` rows, or ``None`` while there are none."""
