@@ -146,3 +146,11 @@ def test_resumes_an_existing_csv(tmp_path):
     np.testing.assert_array_equal(data["episode"], np.arange(len(data["episode"])))
     assert len(data["episode"]) >= 4 and data["env_steps"][-1] <= 400
     assert np.all(np.diff(data["env_steps"]) > 0)
+
+
+def test_warns_when_a_new_run_appends_to_an_old_runs_csv(tmp_path):
+    path = tmp_path / "episodes.csv"
+    model = PPO("MlpPolicy", MC_STATE, n_steps=200, batch_size=100, n_epochs=1, device="cpu", seed=1)
+    model.learn(400, callback=EpisodeMetricsCallback(path))
+    with pytest.warns(UserWarning, match="appended after an earlier run"):
+        model.learn(200, callback=EpisodeMetricsCallback(path))  # reset_num_timesteps=True: from step 0

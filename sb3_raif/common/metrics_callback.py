@@ -21,6 +21,7 @@ import csv
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -152,6 +153,7 @@ class EpisodeMetricsCallback(BaseCallback):
         if self.csv_path.exists() and self.csv_path.stat().st_size > 0 and not self.episodes:
             # Resume: earlier episodes count towards the window, numbering continues.
             old = read_episodes_csv(self.csv_path)
+            self._warn_if_another_run(old)
             for i in range(len(old["return"])):
                 self.episodes.append({col: old[col][i].item() for col in CSV_COLUMNS if col in old})
             new_file = False
@@ -166,6 +168,19 @@ class EpisodeMetricsCallback(BaseCallback):
         if self.model is not None:
             meta["algo"] = type(self.model).__name__
         atomic_write_text(self.meta_path, json.dumps(meta, indent=2) + "\n")
+
+    def _warn_if_another_run(self, old: dict[str, np.ndarray]) -> None:
+        """A CSV that already reaches past the model's step count is not this run's history."""
+        now = int(getattr(self.model, "num_timesteps", 0) or 0)
+        last = int(old["env_steps"][-1]) if len(old["env_steps"]) else 0
+        if last > now:
+            warnings.warn(
+                f"{self.csv_path} holds {len(old['env_steps'])} episodes up to env step {last}, but the "
+                f"model is at step {now}: the new episodes are appended after an earlier run's (a fresh "
+                "learn(), or a resume from an older checkpoint), so the file's curves and windows mix "
+                "runs. Pass a new csv_path or delete the file for a new run.",
+                stacklevel=3,
+            )
 
     @property
     def meta_path(self) -> Path:
