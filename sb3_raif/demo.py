@@ -41,19 +41,19 @@ def _train(out: Path, dataset: str, steps: int, preset: str, seed: int, actor_di
 
     from sb3_raif import RAIF
     from sb3_raif.common.metrics_callback import EpisodeMetricsCallback
+    from sb3_raif.common.presets import get_preset
 
     model_path, state_path = out / "raif_mountain_car.zip", out / "raif_mountain_car.json"
     csv_path = out / "raif" / f"seed{seed}" / "episodes.csv"
     env = gym.make(PIXEL_ID)
     if model_path.exists() and state_path.exists():
         done = json.loads(state_path.read_text())
-        if (
-            done.get("steps") == steps
-            and done.get("preset") == preset
-            and done.get("actor_dist") == actor_dist
-        ):
-            print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
-            return RAIF.load(model_path, env=env), csv_path
+        if done.get("steps") == steps and done.get("preset") == preset:
+            model = RAIF.load(model_path, env=env)
+            # The saved preset says what it was trained with (the JSON of older demos does not).
+            if model.policy.preset.actor_dist == (actor_dist or get_preset(preset).actor_dist):
+                print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
+                return model, csv_path
     print(f"[3/4] training RAIF ({preset}) on {PIXEL_ID} for {steps} env steps from the seed data")
     if csv_path.exists():
         csv_path.unlink()  # a new run: the CSV must describe this run only
