@@ -188,7 +188,8 @@ class PreferredImagesCallback(_ReplayPictureCallback):
         )
         inputs = policy.world_model.preprocess(obs)
         for camera, goal in goals.items():
-            seen = inputs[camera].movedim(-3, -1).cpu().numpy()
-            strip = visualization.image_strip([seen, goal], frames=self.frames)
+            strip = visualization.image_strip(
+                [visualization.frames_hwc(inputs[camera]), goal], frames=self.frames
+            )
             self.logger.record(f"preferences/{camera}", Image(strip, "HWC"), exclude=_NOT_TENSORBOARD)
         return True

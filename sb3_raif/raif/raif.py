@@ -427,10 +427,6 @@ class RAIF(OffPolicyAlgorithm):
         :param context: observations filtered before the rollout (``"open_loop"`` only)
         :return: ``{camera: (T, H, W, 3) uint8}``, one preferred image per time step and camera
         """
-        if self.policy.crspp is None:
-            raise ValueError(
-                "preferred_images needs the CRSPP model: this RAIF was built with use_crspp=False"
-            )
         obs, _ = self.policy.obs_to_tensor(observations)
         length = self.policy._batch_size(obs)
         starts = np.zeros(length, bool) if episode_start is None else np.array(episode_start, bool)

@@ -31,7 +31,7 @@ def _to_hwc_uint8(world_model: Any, images: th.Tensor) -> np.ndarray:
     return out.movedim(-3, -1).cpu().numpy()
 
 
-def _frames_hwc(frames: th.Tensor) -> np.ndarray:
+def frames_hwc(frames: th.Tensor) -> np.ndarray:
     """Stored frames ``(..., C, H, W)`` uint8 (the buffer's layout) to ``(..., H, W, C)`` numpy."""
     return frames.movedim(-3, -1).to(th.uint8).cpu().numpy()
 
@@ -87,25 +87,15 @@ def open_loop_prediction(
         embed[:, :context], action[:, :context], is_first[:, :context], sample=False
     )
     start = {key: value[:, -1] for key, value in post.items()}
-    prior = _imagine_modes(world_model.rssm, action[:, context:], start)
+    prior = world_model.rssm.imagine(action[:, context:], start, sample=False)
     states = {key: th.cat([post[key], prior[key]], dim=1) for key in post}
     decoded = world_model.decode(states)
     out: dict[str, dict[str, np.ndarray]] = {}
     for key in world_model.image_keys:
-        truth = _frames_hwc(inputs[key])
+        truth = frames_hwc(inputs[key])
         model = _to_hwc_uint8(world_model, decoded[key])
         out[key] = {"truth": truth, "model": model, "error": difference_image(model, truth)}
     return out
-
-
-def _imagine_modes(rssm: Any, action: th.Tensor, state: Mapping[str, th.Tensor]) -> dict[str, th.Tensor]:
-    """``rssm.imagine`` with latent modes (``sample=False``): ``(B, H, ...)`` prior states."""
-    steps: list[Mapping[str, th.Tensor]] = []
-    current = state
-    for t in range(action.shape[1]):
-        current = rssm.img_step(current, action[:, t], sample=False)
-        steps.append(current)
-    return {key: th.stack([s[key] for s in steps], dim=1) for key in ("deter", "stoch", "logits")}
 
 
 @th.no_grad()

@@ -536,17 +536,18 @@ class RSSM(LatentStateModel):
         action_proj = self.img_in_action(self._clip_action(action))  # (B, T, U), one matmul
         return self._filter(embed, first, state, sample, action_proj, compiled)
 
-    def imagine(self, action: torch.Tensor, state: Mapping[str, torch.Tensor]) -> State:
+    def imagine(self, action: torch.Tensor, state: Mapping[str, torch.Tensor], sample: bool = True) -> State:
         """Open-loop prior rollout with given actions (e.g. for reports / videos).
 
         :param action: ``(B, H, A)``, row ``t`` applied at step ``t``.
         :param state: start state ``(B, ...)``.
+        :param sample: sample the prior latents, or take their modes (a deterministic picture).
         :return: prior states ``(B, H, ...)`` after each action.
         """
         out: list[State] = []
         current: Mapping[str, torch.Tensor] = state
         for t in range(action.shape[1]):
-            current = self.img_step(current, action[:, t])
+            current = self.img_step(current, action[:, t], sample)
             out.append(current)
         return {key: torch.stack([s[key] for s in out], dim=1) for key in ("deter", "stoch", "logits")}
 
