@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
 import time
 from typing import Any
@@ -38,7 +39,7 @@ def _overrides(hyperparams: dict[str, dict[str, Any]], algo: str) -> dict[str, A
     return {**hyperparams.get("*", {}), **hyperparams.get(algo, {})}
 
 
-def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list[dict[str, Any]]:
+def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command) -> list[dict[str, Any]]:
     return [
         dict(
             algo=algo,
@@ -48,6 +49,7 @@ def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq) -> list
             log_folder=os.path.abspath(out),
             hyperparams=_overrides(hyperparams, algo),
             checkpoint_freq=checkpoint_freq,
+            command=command,
         )
         for env_id in envs
         for algo in algos
@@ -80,10 +82,12 @@ def run_benchmark(
     hyperparams: dict[str, dict[str, Any]] | None = None,
     checkpoint_freq: int = 5000,
     log=print,
+    command: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every (algo, env, seed) as a Ray task; return one result per run (``done.json`` or error).
 
     :param hyperparams: overrides per algorithm (``{"raif": {...}}``; key ``"*"`` for every algorithm)
+    :param command: recorded as every run's ``command.txt`` (``main`` passes its command line)
     :return: per run ``{"algo", "env_id", "seed", "status": "done"|"skipped"|"failed", ...}``
     """
     import ray
@@ -91,7 +95,7 @@ def run_benchmark(
     from sb3_raif.zoo.runner import DONE_FILE, run_dir
 
     hyperparams = hyperparams or {}
-    specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq)
+    specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command)
     results: list[dict[str, Any]] = []
     pending_specs = []
     for spec in specs:
@@ -175,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         help="overrides, rl-zoo3 syntax; prefix algo. for one algorithm: raif.preset:\"'debug'\" n_envs:1",
     )  # fmt: skip
     args = parser.parse_args(argv)
+    command = shlex.join(["python", "-m", "sb3_raif.benchmark", *(sys.argv[1:] if argv is None else argv)])
     algos = [a for a in args.algos.split(",") if a]
     envs = [e for e in args.envs.split(",") if e]
     import sb3_raif  # noqa: F401
@@ -189,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     results = run_benchmark(
         algos, envs, args.seeds, args.steps, args.out, args.address, args.cpus_per_run,
-        args.gpus_per_run, hyperparams, args.checkpoint_freq,
+        args.gpus_per_run, hyperparams, args.checkpoint_freq, command=command,
     )  # fmt: skip
     failed = [r for r in results if r["status"] == "failed"]
     finished = len(results) - len(failed)

@@ -31,7 +31,9 @@ Example::
 
 ``python -m sb3_raif.report preferences MODEL ENV --out FILE.png`` draws the paper's Figure 3 for a
 saved RAIF: the model plays one episode of ``ENV`` and the PNG shows evenly spaced observations
-(top) over CRSPP's goal images for them (bottom), per camera (:mod:`sb3_raif.raif.figures`).
+(top) over CRSPP's goal images for them (a row per ``--mode``), per camera
+(:mod:`sb3_raif.raif.figures`); it also prints how close CRSPP's posterior is to the world model's
+(:func:`sb3_raif.raif.visualization.preference_alignment`).
 """
 
 from __future__ import annotations
@@ -248,9 +250,14 @@ def preferences_main(argv: list[str]) -> int:
     )
     parser.add_argument("--out", default="preferences.png", help="output PNG (preferences.png)")
     parser.add_argument(
-        "--mode", choices=("posterior", "open_loop"), default="posterior",
-        help="posterior: a goal per observation; open_loop: 5 context steps, then the preference rollout",
+        "--mode", nargs="+", choices=("posterior", "ahead", "open_loop"), default=["posterior"],
+        help="one goal row per mode: posterior (a goal per observation), ahead (the preference "
+        "rollout --horizon steps ahead of each observation), open_loop (5 context steps, then the "
+        "preference rollout)",
     )  # fmt: skip
+    parser.add_argument(
+        "--horizon", type=int, default=None, help="rollout steps of --mode ahead (the model's horizon)"
+    )
     parser.add_argument("--frames", type=int, default=10, help="columns: evenly spaced time steps (10)")
     parser.add_argument("--scale", type=int, default=2, help="pixel upscaling factor (2)")
     parser.add_argument("--max-steps", type=int, default=None, help="cut the episode after this many steps")
@@ -259,11 +266,16 @@ def preferences_main(argv: list[str]) -> int:
         "--stochastic", action="store_true", help="sample actions instead of the actor's mode"
     )
     parser.add_argument("--device", default="auto", help="torch device (auto)")
+    parser.add_argument(
+        "--fit-crspp", type=int, default=0, metavar="UPDATES",
+        help="diagnosis: first train CRSPP alone on the model's seed data for UPDATES steps (the "
+        "saved model is not changed; sb3_raif.raif.preference_fit)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     import gymnasium as gym
 
     import sb3_raif
-    from sb3_raif.raif.figures import preference_figure
+    from sb3_raif.raif.figures import preference_alignment, preference_figure
 
     try:
         env = gym.make(args.env)
@@ -272,16 +284,28 @@ def preferences_main(argv: list[str]) -> int:
         return 2
     try:
         model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
-        path, success = preference_figure(
+        if args.fit_crspp:
+            from sb3_raif.raif.preference_fit import fit_preferences
+
+            fit_preferences(model, args.fit_crspp, log_every=max(args.fit_crspp // 4, 1))
+        path, episode = preference_figure(
             model, env, args.out, args.mode, args.frames, args.scale,
             deterministic=not args.stochastic, max_steps=args.max_steps, seed=args.seed,
+            horizon=args.horizon,
         )  # fmt: skip
+        alignment = preference_alignment(model, episode)
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     finally:
         env.close()
-    print(f"wrote {path} (episode {'succeeded' if success else 'did not succeed'})")
+    outcome = "succeeded" if episode.success else "did not succeed"
+    rows = ", ".join(["observations", *args.mode])
+    print(f"wrote {path} (rows: {rows}; episode of {len(episode.actions)} steps {outcome})")
+    print(
+        "CRSPP posterior vs the world model's, mean over the episode: "
+        + ", ".join(f"{key} {value:.4g}" for key, value in alignment.items())
+    )
     return 0
 
 
@@ -304,11 +328,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--offset", type=float, default=None, help="R-S reward offset per step (default: from the run)"
     )
+    parser.add_argument(
+        "--include-unfinished", action="store_true",
+        help="rl-zoo3 folder: also report runs without their final model (a sweep in progress)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if len(args.inputs) == 1 and _is_zoo_folder(Path(args.inputs[0])):
         from sb3_raif.zoo.report import write_report
 
-        write_report(args.inputs[0], args.out, args.window)
+        try:
+            write_report(args.inputs[0], args.out, args.window, args.include_unfinished)
+        except FileNotFoundError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
         print((Path(args.out) / "table.md").read_text())
         print(f"wrote {args.out}/table.md, summary.json and curves_*.png")
         return 0

@@ -10,7 +10,7 @@ from sb3_raif.benchmark import main as benchmark_main
 from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import first_step_reaching, write_report
-from sb3_raif.zoo.runner import DONE_FILE, run, run_dir
+from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, run, run_dir
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 DEBUG = {
@@ -58,6 +58,9 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     assert set(mc["raif"]) >= {"acr_mean", "acr_std", "rs_mean", "rs_std", "sr_mean", "sr_std", "env_steps",
                                "seeds", "first_step_sr_0.9"}  # fmt: skip
     assert json.loads((report / "summary.json").read_text()) == summary
+    per_seed = mc["raif"]["per_seed"]
+    assert [s["seed"] for s in per_seed] == [0, 1] and all(s["wall_time_s"] > 0 for s in per_seed)
+    assert mc["raif"]["wall_time_s"] == pytest.approx(np.mean([s["wall_time_s"] for s in per_seed]))
     table = (report / "table.md").read_text()
     assert "| R-AIF |" in table and "| DreamerV3-style |" in table
     assert "*R-AIF (paper)* | *-68.3 ± 1.0*" in table and "*1,000,000*" in table
@@ -72,6 +75,39 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     from sb3_raif.common.checkpoints import KeepLastCheckpoints
 
     out = seed_data / "logs"
+    original = KeepLastCheckpoints._on_rollout_end
+
+    def killed(self):
+        saving = getattr(self, "_pending", False)
+        original(self)
+        if saving:
+            raise RuntimeError("killed after the first checkpoint")
+
+    monkeypatch.setattr(KeepLastCheckpoints, "_on_rollout_end", killed)
+    with pytest.raises(RuntimeError, match="killed"):
+        run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
+    folder = run_dir(out, "raif", ENV_ID, 0)
+    assert not (folder / DONE_FILE).exists()
+    first_part = read_monitor_episodes(folder)
+    timing = json.loads((folder / TIMING_FILE).read_text())
+    assert timing["steps"] == 150 and timing["wall_time_s"] > 0
+    monkeypatch.setattr(KeepLastCheckpoints, "_on_rollout_end", original)
+    command = "python -m sb3_raif.benchmark --algos raif --steps 300"
+    done = run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150, command=command)
+    assert done["resumed_from"] == 150 and done["num_timesteps"] == 300
+    # the total time adds the first attempt's time up to its checkpoint to the second attempt's
+    assert done["wall_time_total_s"] == pytest.approx(timing["wall_time_s"] + done["wall_time_s"], abs=0.11)
+    assert (folder / "sb3_raif-PixelMountainCar-v0" / "command.txt").read_text() == command + "\n"
+    episodes = read_monitor_episodes(folder)
+    assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
+    np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])
+    assert run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG) == done, "a finished run is skipped"
+
+
+def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_data, monkeypatch):
+    from sb3_raif.common.checkpoints import KeepLastCheckpoints
+
+    out = seed_data / "logs_timing"
     original = KeepLastCheckpoints._prune
 
     def killed(self):
@@ -82,15 +118,26 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     with pytest.raises(RuntimeError, match="killed"):
         run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
     folder = run_dir(out, "raif", ENV_ID, 0)
-    assert not (folder / DONE_FILE).exists()
-    first_part = read_monitor_episodes(folder)
+    # killed after the save but before its time was written: the timing is of another checkpoint
+    assert not (folder / TIMING_FILE).exists()
     monkeypatch.setattr(KeepLastCheckpoints, "_prune", original)
+    with pytest.raises(FileNotFoundError, match="no finished run"):
+        write_report(out, seed_data / "report0")
+    assert write_report(out, seed_data / "report1", include_unfinished=True)[ENV_ID]["raif"]["seeds"] == 1
+    fresh = run("raif", ENV_ID, 1, 150, out, hyperparams=DEBUG, checkpoint_freq=100)
+    assert fresh["resumed_from"] is None and fresh["wall_time_total_s"] == fresh["wall_time_s"]
+    # the report leaves the interrupted seed out and says so
+    summary = write_report(out, seed_data / "report2")
+    assert summary[ENV_ID]["raif"]["seeds"] == 1
+    assert summary[ENV_ID]["raif"]["wall_time_s"] == pytest.approx(fresh["wall_time_s"])
+    table = (seed_data / "report2" / "table.md").read_text()
+    assert f"Left out, not finished: raif {ENV_ID} seed 0." in table
     done = run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
-    assert done["resumed_from"] == 150 and done["num_timesteps"] == 300
-    episodes = read_monitor_episodes(folder)
-    assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
-    np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])
-    assert run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG) == done, "a finished run is skipped"
+    assert done["resumed_from"] == 150 and done["wall_time_total_s"] is None
+    summary = write_report(out, seed_data / "report3")
+    # a seed without a total time makes the mean unknown rather than wrong
+    assert summary[ENV_ID]["raif"]["seeds"] == 2 and summary[ENV_ID]["raif"]["wall_time_s"] is None
+    assert "Left out" not in (seed_data / "report3" / "table.md").read_text()
 
 
 def test_first_step_reaching_needs_a_full_window():

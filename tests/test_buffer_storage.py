@@ -290,6 +290,25 @@ def test_memory_buffer_pickles_as_before() -> None:
     assert old.memory_report()["storage"] == "memory"
 
 
+def test_memory_pickle_holds_only_the_rows_written_until_the_ring_wraps() -> None:
+    buf = make()
+    fill(buf, lengths=(30,))  # 30 + 12 of CAP = 200 rows
+    data = pickle.dumps(buf, protocol=5)
+    assert len(data) < 0.3 * buf.memory_bytes()
+    loaded = pickle.loads(data)
+    assert_contents_equal(buf, loaded)  # full-capacity arrays, zeros after the written rows
+    assert all(a.shape[0] == CAP for a in loaded._storage_arrays())
+    assert_samples_equal(seeded_sample(buf, 3, 4, 6), seeded_sample(loaded, 3, 4, 6))
+    # the restored buffer goes on filling and wrapping like the original
+    for b in (buf, loaded):
+        fill(b, lengths=(90, 90, 60))
+    assert buf.full.all() and loaded.full.all()
+    assert_contents_equal(buf, loaded)
+    # a full ring pickles whole
+    assert len(pickle.dumps(buf, protocol=5)) > buf.memory_bytes()
+    assert "_pickled_capacity" not in loaded.__dict__
+
+
 # ---------------------------------------------------------------------------------------- report
 
 

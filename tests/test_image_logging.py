@@ -109,6 +109,65 @@ def test_open_loop_goal_images_follow_the_preference_rollout(model):
         visualization.preferred_images(model.policy, obs, is_first, mode="prior")
 
 
+def test_goals_ahead_are_the_preference_rollout_from_each_posterior(model):
+    batch = model.replay_buffer.sample(1, 10, rng=np.random.default_rng(4))
+    obs, is_first = batch.obs[0], batch.is_first[0]
+    policy, crspp = model.policy, model.policy.crspp
+    goals = visualization.preferred_images(policy, obs, is_first, mode="ahead", horizon=3)["image"]
+    assert goals.shape == (10, 64, 64, 3) and goals.dtype == np.uint8
+    with th.no_grad():
+        embed = policy.world_model.encode_obs(obs)[None]
+        post, _ = crspp.observe(embed, is_first[None], sample=False)
+        state = {key: value[0, 6:7] for key, value in post.items()}
+        for _ in range(3):
+            state = crspp.img_step(state, sample=False)
+        decoded = policy.world_model.decoder(crspp.get_feat(state))["image"]
+    expected = policy.world_model.images_to_uint8(decoded).movedim(-3, -1).numpy()[0]
+    assert np.array_equal(goals[6], expected)
+    # a goal depends on the observations up to its step only
+    late = obs.clone()
+    late[7:] = 255 - late[7:]
+    again = visualization.preferred_images(policy, late, is_first, mode="ahead", horizon=3)["image"]
+    assert np.array_equal(again[:7], goals[:7]) and not np.array_equal(again[7:], goals[7:])
+    # RAIF.preferred_images looks as far ahead as the agent imagines, unless told otherwise
+    frames = obs.movedim(-3, -1).numpy()
+    default = model.preferred_images(frames, is_first.numpy().astype(bool), mode="ahead")["image"]
+    far = visualization.preferred_images(
+        policy, obs, is_first, mode="ahead", horizon=model.imagination_horizon
+    )
+    near = visualization.preferred_images(policy, obs, is_first, mode="ahead", horizon=1)
+    # (the HWC -> CHW copy may take another convolution path: off by one grey level at most)
+    assert np.abs(default.astype(int) - far["image"]).max() <= 1
+    assert np.abs(default.astype(int) - near["image"]).max() > 1
+    with pytest.raises(ValueError, match="horizon"):
+        visualization.preferred_images(policy, obs, is_first, mode="ahead", horizon=0)
+
+
+def test_preference_alignment_of_crspp_to_world_model(model, monkeypatch):
+    batch = model.replay_buffer.sample(1, 8, rng=np.random.default_rng(5))
+    obs, action, is_first = batch.obs[0], batch.action[0], batch.is_first[0]
+    policy = model.policy
+    stats = visualization.preference_alignment(policy, obs, action, is_first)
+    assert set(stats) == {
+        "feature_cosine", "deter_cosine", "stoch_agreement", "chance", "reconstruction_mse", "preference_mse"
+    }  # fmt: skip
+    assert stats["chance"] == pytest.approx(1.0 / model.policy.preset.classes)
+    assert 0.0 <= stats["stoch_agreement"] <= 1.0 and -1.0 <= stats["feature_cosine"] <= 1.0
+    # a CRSPP whose posterior is the world model's agrees everywhere and decodes the same pictures
+    world_model = policy.world_model
+
+    def world_model_posterior(embed, is_first_, state=None, sample=True, compiled=False):
+        return world_model.rssm.observe(embed, action[None], is_first_, sample=sample)
+
+    monkeypatch.setattr(policy.crspp, "observe", world_model_posterior)
+    same = visualization.preference_alignment(policy, obs, action, is_first)
+    assert same["feature_cosine"] == pytest.approx(1.0, abs=1e-5)
+    assert same["deter_cosine"] == pytest.approx(1.0, abs=1e-5)
+    assert same["stoch_agreement"] == 1.0
+    assert same["preference_mse"] == pytest.approx(same["reconstruction_mse"])
+    assert same["reconstruction_mse"] == pytest.approx(stats["reconstruction_mse"])
+
+
 def test_callback_sampling_leaves_the_training_stream_alone(model):
     buffer = model.replay_buffer
     before = buffer._rng.bit_generator.state
@@ -193,9 +252,17 @@ def test_report_preferences_writes_the_figure_strip(tmp_path, capsys):
     out = tmp_path / "fig" / "prefs.png"
     argv = ["preferences", str(tmp_path / "agent.zip"), ENV_ID, "--out", str(out), "--max-steps", "7"]
     assert main([*argv, "--frames", "4", "--scale", "1"]) == 0
-    assert "did not succeed" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "did not succeed" in printed and "stoch_agreement" in printed
     picture = np.asarray(PILImage.open(out))
     assert picture.shape == (2 * 64, 4 * 64, 3)
+    # one goal row per mode, in the order given
+    assert (
+        main([*argv, "--frames", "4", "--scale", "1", "--mode", "posterior", "ahead", "--horizon", "2"]) == 0
+    )
+    both = np.asarray(PILImage.open(out))
+    assert both.shape == (3 * 64, 4 * 64, 3)
+    assert np.array_equal(both[:128], picture)
     # the top row shows the episode's observations: its first column is the reset frame
     env = gym.make(ENV_ID)
     first, _ = env.reset(seed=0)
@@ -213,6 +280,8 @@ def test_report_preferences_clear_errors(tmp_path, capsys):
     model.save(tmp_path / "agent.zip")
     assert main(["preferences", str(tmp_path / "agent.zip"), ENV_ID, "--out", str(tmp_path / "x.jpg")]) == 2
     assert ".png" in capsys.readouterr().err
+    assert main(["preferences", str(tmp_path / "agent.zip"), ENV_ID, "--fit-crspp", "3"]) == 2
+    assert "without expert_data" in capsys.readouterr().err
 
 
 def test_preference_strip_for_several_cameras():
@@ -223,6 +292,11 @@ def test_preference_strip_for_several_cameras():
     strip = preference_strip(obs, goals, frames=3, scale=1)
     assert strip.shape == (4 * 8, 3 * 8, 3)
     assert [strip[8 * r, 0, 0] for r in range(4)] == [0, 50, 1, 51]
+    ahead = {k: np.full((6, 8, 8, 3), 90 + i, np.uint8) for i, k in enumerate(("cam0", "cam1"))}
+    strip = preference_strip(obs, [goals, ahead], frames=3, scale=1)
+    assert [strip[8 * r, 0, 0] for r in range(6)] == [0, 50, 90, 1, 51, 91]
+    with pytest.raises(ValueError, match="at least one"):
+        preference_strip(obs, [], frames=3)
 
 
 def test_pictures_are_numpy_and_leave_grad_mode_on(model):

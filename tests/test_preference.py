@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sb3_raif.common.presets import get_preset
-from sb3_raif.raif.preference import CRSPP, balanced_kl_per_step
+from sb3_raif.raif.preference import CRSPP, balanced_kl_per_step, expected_cosine_to_sample
 from sb3_raif.raif.world_model import WorldModel, detach_states
 
 PRESET = get_preset("debug")
@@ -171,6 +171,78 @@ def test_kl_only_on_positive_steps_averaged_over_the_batch(world_model):
     # no rho < 0 step: similarity_neg is nan
     _, _, metrics = crspp.loss(embed, is_first, wm_post, rho.clamp(min=0.0))
     assert math.isnan(metrics["crspp/similarity_neg"])
+
+
+def test_stoch_agreement_counts_categoricals_with_the_world_models_class(world_model):
+    crspp = make_crspp(world_model)
+    embed, is_first, wm_post = make_batch(world_model)
+    rho = torch.ones(B, T)
+    torch.manual_seed(21)  # (the logits of a step depend on the previous step's draw)
+    with torch.no_grad():
+        post, _ = crspp.observe(embed, is_first)
+    expected = (post["logits"].argmax(-1) == wm_post["logits"].argmax(-1)).float().mean()
+    torch.manual_seed(21)
+    _, _, metrics = crspp.loss(embed, is_first, wm_post, rho)
+    assert metrics["crspp/stoch_agreement"] == pytest.approx(float(expected))
+    # the modes (logits) count, not the draws: against its own posterior every categorical
+    # agrees; with the classes of one step moved, that step's share is lost
+    own = detach_states(post)
+    torch.manual_seed(21)
+    _, _, metrics = crspp.loss(embed, is_first, own, rho)
+    assert metrics["crspp/stoch_agreement"] == pytest.approx(1.0)
+    moved = {**own, "logits": own["logits"].clone()}
+    moved["logits"][0, 0] = own["logits"][0, 0].roll(1, dims=-1)
+    torch.manual_seed(21)
+    _, _, metrics = crspp.loss(embed, is_first, moved, rho)
+    assert metrics["crspp/stoch_agreement"] == pytest.approx(1.0 - 1.0 / (B * T))
+
+
+def test_expected_cosine_is_the_mean_over_sampled_targets():
+    gen = torch.Generator().manual_seed(3)
+    D, S, C = 6, 3, 4
+    x = torch.randn(5, D + S * C, generator=gen, requires_grad=True)
+    deter = torch.randn(5, D, generator=gen)
+    probs = torch.softmax(torch.randn(5, S, C, generator=gen), -1)
+    exact = expected_cosine_to_sample(x, deter, probs)
+    draws = 20_000
+    index = torch.multinomial(probs.reshape(-1, C), draws, replacement=True, generator=gen)  # (5 S, N)
+    onehot = torch.nn.functional.one_hot(index.T.reshape(draws, 5, S), C).float()
+    targets = torch.cat([deter.expand(draws, 5, D), onehot.flatten(-2)], -1)
+    sampled = torch.nn.functional.cosine_similarity(x.expand(draws, -1, -1), targets, dim=-1)
+    assert torch.allclose(exact, sampled.mean(0), atol=0.01)
+    # the gradient is that of the mean too, and none reaches the target
+    (grad_exact,) = torch.autograd.grad(exact.sum(), x)
+    (grad_sampled,) = torch.autograd.grad(sampled.mean(0).sum(), x)
+    assert torch.allclose(grad_exact, grad_sampled, atol=0.01)
+    # a one-hot "distribution" gives the plain cosine
+    hard = torch.nn.functional.one_hot(probs.argmax(-1), C).float()
+    plain = torch.nn.functional.cosine_similarity(x, torch.cat([deter, hard.flatten(-2)], -1), dim=-1)
+    assert torch.allclose(expected_cosine_to_sample(x, deter, hard), plain, atol=1e-6)
+
+
+def test_expected_target_option_uses_the_posterior_probabilities(world_model):
+    from sb3_raif.common.distributions import unimix_probs
+
+    crspp = make_crspp(world_model, crspp_target="expected")
+    embed, is_first, wm_post = make_batch(world_model)
+    rho = torch.linspace(-1.0, 1.0, B * T).reshape(B, T)
+    torch.manual_seed(31)
+    loss, post, metrics = crspp.loss(embed, is_first, wm_post, rho)
+    probs = unimix_probs(wm_post["logits"], PRESET.unimix)
+    cos = expected_cosine_to_sample(crspp.get_feat(post), wm_post["deter"], probs)
+    assert metrics["crspp/contrast"] == pytest.approx(
+        float(-PRESET.contrast_scale * (rho * cos.detach()).mean()), abs=1e-6
+    )
+    # the draw of the world model's sample no longer matters
+    other = {**wm_post, "stoch": wm_post["stoch"].roll(1, dims=-1)}
+    torch.manual_seed(31)
+    _, _, again = crspp.loss(embed, is_first, other, rho)
+    assert again["crspp/contrast"] == pytest.approx(metrics["crspp/contrast"], abs=1e-7)
+    torch.manual_seed(31)
+    _, _, paper = make_crspp(world_model).loss(embed, is_first, other, rho)
+    assert paper["crspp/contrast"] != pytest.approx(metrics["crspp/contrast"], abs=1e-4)
+    with pytest.raises(ValueError, match="crspp_target"):
+        PRESET.replace(crspp_target="mode")
 
 
 def test_no_gradient_into_world_model_posterior(world_model):

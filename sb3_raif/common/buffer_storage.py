@@ -412,14 +412,49 @@ class StorageMixin:
         """
         state = self.__dict__.copy()
         if state.get("storage") != "disk":
-            return state
+            return self._trimmed_state(state)
         target = _RestoreDir(self._restore_parent, self._owned_dir)
         state["_owned_dir"] = target
         _map_storage(state, lambda a: _PickledMemmap(a, target) if isinstance(a, np.memmap) else a)
         return state
 
+    def _trimmed_state(self, state: dict[str, Any]) -> dict[str, Any]:
+        """Memory storage before the ring wraps: only the rows written so far are pickled.
+
+        The arrays are allocated at full capacity (``np.zeros``, so unwritten pages cost no RAM),
+        but pickling them whole would write every unwritten row too: a 5e5-row buffer of 64x64
+        images is a 6 GB file after 5,000 env steps. :meth:`__setstate__` pads them back.
+        """
+        rows_written = getattr(self, "_rows_written", None)
+        capacity = int(getattr(self, "buffer_size", 0))
+        if rows_written is None or not capacity:
+            return state
+        used = int(min(int(np.max(rows_written, initial=0)), capacity))
+        if used == capacity:
+            return state
+        _map_storage(state, lambda a: a[:used] if isinstance(a, np.ndarray) else a)
+        state["_pickled_capacity"] = capacity
+        return state
+
+    @staticmethod
+    def _padded(state: dict[str, Any]) -> None:
+        """Undo :meth:`_trimmed_state`: the arrays at full capacity again, zeros after the rows."""
+        capacity = state.pop("_pickled_capacity", None)
+        if capacity is None:
+            return
+
+        def pad(array: Any) -> Any:
+            if not isinstance(array, np.ndarray):
+                return array
+            full = np.zeros((capacity, *array.shape[1:]), dtype=array.dtype)
+            full[: len(array)] = array
+            return full
+
+        _map_storage(state, pad)
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         state = dict(state)
+        self._padded(state)
         # Pickles from before disk storage existed are memory buffers.
         state.setdefault("storage", "memory")
         state.setdefault("storage_path", None)

@@ -11,6 +11,7 @@ complete one to resume from.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -96,6 +97,7 @@ class KeepLastCheckpoints(CheckpointCallback):
     :param save_vecnormalize: save the VecNormalize statistics too
     :param keep_last: number of checkpoints kept (>= 1)
     :param verbose: verbosity
+    :param on_save: called with ``num_timesteps`` after each complete save (and its pruning)
     """
 
     def __init__(
@@ -107,11 +109,13 @@ class KeepLastCheckpoints(CheckpointCallback):
         save_vecnormalize: bool = False,
         keep_last: int = 2,
         verbose: int = 0,
+        on_save: Callable[[int], None] | None = None,
     ):
         if keep_last < 1:
             raise ValueError(f"keep_last must be >= 1, got {keep_last}")
         super().__init__(save_freq, save_path, name_prefix, save_replay_buffer, save_vecnormalize, verbose)
         self.keep_last = int(keep_last)
+        self.on_save = on_save
 
     def _on_step(self) -> bool:
         # SB3 calls on_step after env.step but before the step's transition enters the replay
@@ -126,6 +130,8 @@ class KeepLastCheckpoints(CheckpointCallback):
             self._pending = False
             super()._on_step()  # n_calls is unchanged since on_step: SB3's save runs
             self._prune()
+            if self.on_save is not None:
+                self.on_save(self.num_timesteps)
 
     def _on_training_end(self) -> None:
         self._on_rollout_end()

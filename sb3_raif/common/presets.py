@@ -113,6 +113,11 @@ class Preset:
     :param contrast_scale: weight of the CRSPP contrastive term (1.0).
     :param crspp_kl_average: how eq. 5's masked KL is averaged: ``"batch"`` (over all ``B x T``
         steps, as eq. 5 and the authors' code) or ``"positive"`` (over the ``rho > 0`` steps only).
+    :param crspp_target: the world-model state eq. 5's cosine compares with: ``"sample"`` (the
+        paper's ``s_t ~ sg(q_theta(s_t | o_t))``, the default) or ``"expected"`` (the cosine's exact
+        expectation over that sample, computed from the posterior's probabilities: the same
+        objective without the noise of one draw, which at small budgets, with a near-uniform
+        posterior, is most of the target; docs/pictures.md).
     :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
     :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
     :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
@@ -187,6 +192,7 @@ class Preset:
     actor_refresh: float = 0.5
     contrast_scale: float = 1.0
     crspp_kl_average: str = "batch"
+    crspp_target: str = "sample"
     g_reward: float = 1.0
     g_similarity: float = 1.0
     g_info_gain: float = 1.0
@@ -241,7 +247,11 @@ class Preset:
                 raise ValueError(f"Preset.{key} must be >= 0, got {getattr(self, key)}")
         if self.rssm_initial not in ("learned", "zeros"):
             raise ValueError(f"Preset.rssm_initial must be 'learned' or 'zeros', got {self.rssm_initial!r}")
-        choices = {"actor_dist": ("normal", "tanh_normal"), "crspp_kl_average": ("batch", "positive")}
+        choices = {
+            "actor_dist": ("normal", "tanh_normal"),
+            "crspp_kl_average": ("batch", "positive"),
+            "crspp_target": ("sample", "expected"),
+        }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:
                 raise ValueError(f"Preset.{key} must be one of {allowed}, got {getattr(self, key)!r}")

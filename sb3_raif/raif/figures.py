@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -62,6 +63,18 @@ def record_episode(
     return Episode(stacked, np.asarray(actions, np.float32).reshape(-1, action_dim), success)
 
 
+def _episode_tensors(model: Any, episode: Episode):
+    """The episode's observations, actions (the buffer's layout: row t holds the action that led
+    to ``o_t``, zeros at the reset) and episode-start flags as the model's tensors."""
+    policy = model.policy
+    obs, _ = policy.obs_to_tensor(episode.observations)
+    actions = np.concatenate([np.zeros_like(episode.actions[:1]), episode.actions], axis=0)
+    action = th.as_tensor(actions, dtype=th.float32, device=policy.device)
+    is_first = th.zeros(action.shape[0], device=policy.device)
+    is_first[0] = 1.0
+    return obs, action, is_first
+
+
 def open_loop_strip(
     model: Any, episode: Episode, context: int = 5, frames: int = 10, scale: int = 2
 ) -> np.ndarray:
@@ -72,37 +85,43 @@ def open_loop_strip(
     :param episode: from :func:`record_episode`
     :return: ``(3 * cameras * H * scale, frames * W * scale, 3)`` uint8
     """
-    policy = model.policy
-    obs, _ = policy.obs_to_tensor(episode.observations)
-    # The buffer's row layout: row t holds the action that led to o_t (zeros at the reset).
-    actions = np.concatenate([np.zeros_like(episode.actions[:1]), episode.actions], axis=0)
-    action = th.as_tensor(actions, dtype=th.float32, device=policy.device)[None]
-    is_first = th.zeros(action.shape[:2], device=policy.device)
-    is_first[:, 0] = 1.0
+    obs, action, is_first = _episode_tensors(model, episode)
     batch_obs = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
-    parts = visualization.open_loop_prediction(policy, batch_obs, action, is_first, context=context)
+    parts = visualization.open_loop_prediction(
+        model.policy, batch_obs, action[None], is_first[None], context=context
+    )
     rows = [images[name][0] for images in parts.values() for name in ("truth", "model", "error")]
     return visualization.image_strip(rows, frames=frames, scale=scale)
 
 
+def preference_alignment(model: Any, episode: Episode) -> dict[str, float]:
+    """:func:`sb3_raif.raif.visualization.preference_alignment` over a played episode."""
+    obs, action, is_first = _episode_tensors(model, episode)
+    return visualization.preference_alignment(model.policy, obs, action, is_first)
+
+
 def preference_strip(
     observations: np.ndarray | dict[str, np.ndarray],
-    goals: dict[str, np.ndarray],
+    goals: dict[str, np.ndarray] | Sequence[dict[str, np.ndarray]],
     frames: int = 10,
     scale: int = 2,
 ) -> np.ndarray:
-    """Observations above their goal images, camera after camera (top to bottom).
+    """Observations over their goal images: per camera, the observations, then one row per goal set.
 
     :param observations: ``(T, H, W, 3)`` uint8, or a dict of them per camera
-    :param goals: ``{camera: (T, H, W, 3) uint8}`` from ``RAIF.preferred_images``
+    :param goals: ``{camera: (T, H, W, 3) uint8}`` from ``RAIF.preferred_images``, or a sequence
+        of such dicts (one row each, e.g. several modes)
     :param frames: columns (evenly spaced time steps)
     :param scale: nearest-neighbour upscaling factor
-    :return: ``(2 * cameras * H * scale, frames * W * scale, 3)`` uint8
+    :return: ``((1 + len(goals)) * cameras * H * scale, frames * W * scale, 3)`` uint8
     """
+    sets = [goals] if isinstance(goals, Mapping) else list(goals)
+    if not sets:
+        raise ValueError("preference_strip needs at least one set of goal images")
     rows = []
-    for camera, goal in goals.items():
+    for camera in sets[0]:
         seen = observations[camera] if isinstance(observations, dict) else observations
-        rows += [np.asarray(seen), goal]
+        rows += [np.asarray(seen)] + [goal[camera] for goal in sets]
     return visualization.image_strip(rows, frames=frames, scale=scale)
 
 
@@ -127,17 +146,21 @@ def preference_figure(
     model: Any,
     env: Any,
     path: str | Path,
-    mode: str = "posterior",
+    mode: str | Sequence[str] = "posterior",
     frames: int = 10,
     scale: int = 2,
     deterministic: bool = True,
     max_steps: int | None = None,
     seed: int | None = 0,
-) -> tuple[Path, bool]:
+    horizon: int | None = None,
+) -> tuple[Path, Episode]:
     """Play one episode and write the Figure-3 strip of it: observations over CRSPP's goal images.
 
-    :return: the PNG's path and whether the episode succeeded
+    :param mode: a mode of ``RAIF.preferred_images`` or several (one row each, in that order)
+    :param horizon: rollout steps of the ``"ahead"`` mode (default: the model's horizon)
+    :return: the PNG's path and the played episode (``episode.success``: whether it succeeded)
     """
+    modes = [mode] if isinstance(mode, str) else list(mode)
     episode = record_episode(model, env, deterministic, max_steps, seed)
-    goals = model.preferred_images(episode.observations, mode=mode)
-    return write_png(preference_strip(episode.observations, goals, frames, scale), path), episode.success
+    goals = [model.preferred_images(episode.observations, mode=m, horizon=horizon) for m in modes]
+    return write_png(preference_strip(episode.observations, goals, frames, scale), path), episode

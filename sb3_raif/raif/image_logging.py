@@ -143,13 +143,14 @@ class PreferredImagesCallback(_ReplayPictureCallback):
 
     Per camera, one image ``preferences/<camera>``: ``frames`` evenly spaced observations of a
     replayed window (top) and the preferred images CRSPP gives for them (bottom), see
-    :func:`sb3_raif.raif.visualization.preferred_images` for the two modes.
+    :func:`sb3_raif.raif.visualization.preferred_images` for the modes.
 
     :param log_freq: record every ``log_freq`` calls (env steps per env)
     :param length: rows of the replayed window (capped by the buffer's capacity)
     :param frames: columns of the image
-    :param mode: ``"posterior"`` (a goal per observation) or ``"open_loop"`` (the preference
-        rollout after ``context`` steps, as the authors' report)
+    :param mode: ``"posterior"`` (a goal per observation), ``"ahead"`` (the preference rollout
+        ``imagination_horizon`` steps ahead of each observation) or ``"open_loop"`` (the
+        preference rollout after ``context`` steps, as the authors' report)
     :param context: observations filtered before the rollout (``"open_loop"``)
     :param seed: seed of the callback's own generator that picks the window
     :param verbose: verbosity
@@ -184,8 +185,9 @@ class PreferredImagesCallback(_ReplayPictureCallback):
         policy: Any = self.model.policy
         obs = {k: v[0] for k, v in batch.obs.items()} if isinstance(batch.obs, dict) else batch.obs[0]
         goals = visualization.preferred_images(
-            policy, obs, batch.is_first[0], mode=self.mode, context=self.context
-        )
+            policy, obs, batch.is_first[0], mode=self.mode, context=self.context,
+            horizon=int(getattr(self.model, "imagination_horizon", 8)),
+        )  # fmt: skip
         inputs = policy.world_model.preprocess(obs)
         for camera, goal in goals.items():
             strip = visualization.image_strip(

@@ -21,7 +21,9 @@ Training (eq. 5), per step ``t`` of a replayed ``B x T`` batch with preference r
 ``L_t = max(0, sgn rho_t) * KLbal(q_phi(s|o_t) || p_phi(s|s_{t-1}))
         - contrast_scale * rho_t * cos(feat(s_hat_t), sg(feat(s_t)))``
 
-with ``s_hat_t ~ q_phi`` (CRSPP posterior sample) and ``s_t`` the world-model posterior sample.
+with ``s_hat_t ~ q_phi`` (CRSPP posterior sample) and ``s_t`` the world-model posterior sample
+(or, with ``preset.crspp_target="expected"``, the cosine's exact expectation over that sample:
+:func:`expected_cosine_to_sample`).
 
 Behaviour (eq. 7-8): :meth:`CRSPP.imagine` rolls the action-free prior ``H`` steps from the CRSPP
 posterior of every start row ("preference rollout"); the behaviour objective compares it with the
@@ -40,7 +42,7 @@ from sb3_raif.common.networks import LayerNormGRUCell
 from sb3_raif.common.presets import Preset
 from sb3_raif.raif.world_model import LatentStateModel, tensors_to_floats
 
-__all__ = ["CRSPP", "balanced_kl_per_step", "cosine_to_target"]
+__all__ = ["CRSPP", "balanced_kl_per_step", "cosine_to_target", "expected_cosine_to_sample"]
 
 State = dict[str, torch.Tensor]
 
@@ -78,6 +80,27 @@ def balanced_kl_per_step(
     rep_raw = (q * (log_q - log_p_sg)).sum((-1, -2))
     loss = dyn_scale * dyn_raw.clamp(min=free_bits) + rep_scale * rep_raw.clamp(min=free_bits)
     return loss, dyn_raw.detach()
+
+
+def expected_cosine_to_sample(
+    x: torch.Tensor, deter: torch.Tensor, probs: torch.Tensor, eps: float = 1e-8
+) -> torch.Tensor:
+    """``E_s[cos(x, sg(concat(deter, flat(s))))]`` over one-hot ``s ~ probs``, exactly.
+
+    Every one-hot sample of ``S`` categoricals has the norm ``sqrt(S)``, so the target's norm
+    ``sqrt(|deter|^2 + S)`` does not depend on the draw and the expectation moves into the dot
+    product: ``x . concat(deter, flat(probs)) / (|x| sqrt(|deter|^2 + S))``. Differentiable in
+    ``x`` only.
+
+    :param x: ``(..., D + S * C)`` features.
+    :param deter: ``(..., D)`` the target's deterministic part.
+    :param probs: ``(..., S, C)`` the target's class probabilities (unimix'd, as it is sampled).
+    :return: ``(...)``.
+    """
+    with torch.no_grad():
+        mean = torch.cat([deter, probs.flatten(-2)], dim=-1)
+        norm = torch.sqrt((deter * deter).sum(-1) + probs.shape[-2])
+    return torch.linalg.vecdot(x, mean) / (torch.linalg.vector_norm(x, dim=-1).clamp(min=eps) * norm)
 
 
 def cosine_to_target(x: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -282,7 +305,8 @@ class CRSPP(LatentStateModel):
         :param embed: ``(B, T, E)`` world-model encoder embeddings (gradients may flow into the
             shared encoder).
         :param is_first: ``(B, T)`` reset flags.
-        :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter`` and ``stoch``.
+        :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter``, ``stoch`` and
+            ``logits`` (the logits for ``crspp_target="expected"`` and the agreement metric).
         :param rho: ``(B, T)`` preference rates in ``[-1, 1]`` (``rho_t`` belongs to ``o_t``).
         :param state: CRSPP state before ``t = 0``, or ``None``.
         :param compiled: filter through ``torch.compile`` blocks (see ``observe``).
@@ -291,7 +315,10 @@ class CRSPP(LatentStateModel):
             term), ``crspp/contrast`` (the contrast term), ``crspp/loss``,
             ``crspp/similarity_pos`` / ``crspp/similarity_neg`` (mean cosine on ``rho > 0`` /
             ``rho < 0`` steps, nan if none), ``crspp/positive_fraction``, ``crspp/kl_raw`` (mean
-            unclipped ``KL(q || p)`` on positive steps, nan if none).
+            unclipped ``KL(q || p)`` on positive steps, nan if none), ``crspp/stoch_agreement``
+            (fraction of the ``S`` categoricals, over all steps, whose most likely class is the
+            world model's: ``1 / C`` by chance; goal images decode these modes, so they need it
+            high, docs/pictures.md).
         """
         p = self.preset
         rho = rho.to(embed.dtype)
@@ -309,9 +336,14 @@ class CRSPP(LatentStateModel):
         # by the number of rho > 0 steps instead (about 20x stronger at 5 % positive steps).
         count = n_pos.clamp(min=1.0) if p.crspp_kl_average == "positive" else rho.numel()
         kl_term = (kl_step * pos).sum() / count
-        # Contrast term of eq. 5: cos(s_hat_t, sg(s_t)) over concat(deter, flat one-hot stoch).
-        wm_feat = torch.cat([wm_post["deter"].detach(), wm_post["stoch"].detach().flatten(-2)], dim=-1)
-        cos = cosine_to_target(self.get_feat(post), wm_feat)  # (B, T)
+        # Contrast term of eq. 5: cos(s_hat_t, sg(s_t)) over concat(deter, flat one-hot stoch),
+        # with the sampled s_t or (crspp_target="expected") the exact expectation over it.
+        if p.crspp_target == "expected":
+            probs = unimix_probs(wm_post["logits"].detach(), self.unimix)
+            cos = expected_cosine_to_sample(self.get_feat(post), wm_post["deter"].detach(), probs)
+        else:
+            wm_feat = torch.cat([wm_post["deter"].detach(), wm_post["stoch"].detach().flatten(-2)], dim=-1)
+            cos = cosine_to_target(self.get_feat(post), wm_feat)  # (B, T)
         contrast_term = -p.contrast_scale * (rho * cos).mean()
         loss = kl_term + contrast_term
         with torch.no_grad():
@@ -325,6 +357,9 @@ class CRSPP(LatentStateModel):
                 "similarity_neg": (cos_sg * neg).sum() / neg.sum(),
                 "positive_fraction": pos.mean(),
                 "kl_raw": (kl_raw * pos).sum() / n_pos,
+                "stoch_agreement": (post["logits"].argmax(-1) == wm_post["logits"].argmax(-1))
+                .to(embed.dtype)
+                .mean(),
             }
         metrics = tensors_to_floats({f"crspp/{k}": v for k, v in terms.items()})
         return loss, post, metrics

@@ -415,6 +415,7 @@ class RAIF(OffPolicyAlgorithm):
         episode_start: np.ndarray | None = None,
         mode: str = "posterior",
         context: int = 5,
+        horizon: int | None = None,
     ) -> dict[str, np.ndarray]:
         """The agent's goal images (the paper's Figure 3): CRSPP states decoded by the world model.
 
@@ -422,9 +423,12 @@ class RAIF(OffPolicyAlgorithm):
             images, or a dict of such arrays per camera)
         :param episode_start: ``(T,)`` bool, where a new episode starts (default: only at ``t = 0``)
         :param mode: ``"posterior"``: the CRSPP posterior mode of every observation (one goal per
-            step); ``"open_loop"``: the posterior over ``context`` steps, then the preference rollout
-            (eq. 7-8), as the authors' report (:func:`sb3_raif.raif.visualization.preferred_images`)
+            step); ``"ahead"``: the preference rollout (eq. 7-8) ``horizon`` steps ahead of every
+            observation's posterior, where the behaviour objective pulls the imagined trajectory;
+            ``"open_loop"``: the posterior over ``context`` steps, then the preference rollout, as
+            the authors' report (:func:`sb3_raif.raif.visualization.preferred_images`)
         :param context: observations filtered before the rollout (``"open_loop"`` only)
+        :param horizon: rollout steps of ``"ahead"`` (default: ``imagination_horizon``)
         :return: ``{camera: (T, H, W, 3) uint8}``, one preferred image per time step and camera
         """
         obs, _ = self.policy.obs_to_tensor(observations)
@@ -434,7 +438,10 @@ class RAIF(OffPolicyAlgorithm):
             raise ValueError(f"episode_start must have shape ({length},), got {starts.shape}")
         starts[0] = True  # the sequence starts a filtering run, whatever came before it
         is_first = th.as_tensor(starts, dtype=th.float32, device=self.device)
-        return visualization.preferred_images(self.policy, obs, is_first, mode=mode, context=context)
+        horizon = self.imagination_horizon if horizon is None else horizon
+        return visualization.preferred_images(
+            self.policy, obs, is_first, mode=mode, context=context, horizon=horizon
+        )
 
     def _sample_action(
         self,

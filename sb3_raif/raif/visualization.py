@@ -5,8 +5,10 @@
   beside the real frames and their difference: DreamerV3's and the authors' ``openl`` report.
 * :func:`preferred_images`: CRSPP's preferred states for a sequence of observations, decoded by the
   world model's decoder (the paper's Figure 3). ``mode="posterior"`` decodes the CRSPP posterior
-  mode of every observation (one goal per time step); ``mode="open_loop"`` decodes the posterior
-  over ``context`` steps and then the action-free preference rollout (eq. 7-8) from there, as the
+  mode of every observation (one goal per time step); ``mode="ahead"`` the preference rollout
+  (eq. 7-8) ``horizon`` steps ahead of every observation's posterior, the state the behaviour
+  objective pulls the imagined trajectory towards at the horizon; ``mode="open_loop"`` decodes the
+  posterior over ``context`` steps and then the action-free preference rollout from there, as the
   authors' ``openl_pref`` report does.
 * :func:`prediction_video` and :func:`image_strip` lay those out for TensorBoard and PNG files.
 
@@ -22,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-PREFERENCE_MODES = ("posterior", "open_loop")
+PREFERENCE_MODES = ("posterior", "ahead", "open_loop")
 
 
 def _to_hwc_uint8(world_model: Any, images: th.Tensor) -> np.ndarray:
@@ -105,15 +107,19 @@ def preferred_images(
     is_first: th.Tensor,
     mode: str = "posterior",
     context: int = 5,
+    horizon: int = 8,
 ) -> dict[str, np.ndarray]:
     """CRSPP's goal images for one observed sequence (the paper's Figure 3), per camera.
 
     :param policy: a RAIFPolicy built with CRSPP
     :param obs: ``(T, C, H, W)`` uint8 frames (the model's layout), or a dict of them
     :param is_first: ``(T,)`` episode-start flags (``is_first[0]`` should be 1)
-    :param mode: ``"posterior"``: the CRSPP posterior mode of every observation; ``"open_loop"``:
-        the posterior over ``context`` steps, then the preference rollout (eq. 7-8, modes)
+    :param mode: ``"posterior"``: the CRSPP posterior mode of every observation; ``"ahead"``: from
+        every posterior, ``horizon`` preference-rollout steps (eq. 7-8, modes), the last decoded;
+        ``"open_loop"``: the posterior over ``context`` steps, then the preference rollout
     :param context: steps filtered before the rollout (``"open_loop"`` only)
+    :param horizon: rollout steps (``"ahead"`` only; the agent's ``imagination_horizon`` is the
+        horizon its behaviour objective looks)
     :return: ``{camera: (T, H, W, 3) uint8}``
     """
     if mode not in PREFERENCE_MODES:
@@ -127,6 +133,12 @@ def preferred_images(
     length = embed.shape[1]
     if mode == "posterior":
         feat = crspp.preferred_feat(embed, is_first[None])[0]
+    elif mode == "ahead":
+        if not isinstance(horizon, (int, np.integer)) or horizon < 1:
+            raise ValueError(f"horizon must be an int >= 1, got {horizon!r}")
+        post, _ = crspp.observe(embed, is_first[None], sample=False)
+        start = {key: value[0] for key, value in post.items()}  # (T, ...): every step a start
+        feat = crspp.get_feat(crspp.imagine(start, int(horizon), sample=False))[-1]
     else:
         _check_context(context, length)
         post, _ = crspp.observe(embed[:, :context], is_first[None, :context], sample=False)
@@ -135,6 +147,61 @@ def preferred_images(
         feat = th.cat([crspp.get_feat(post)[0], crspp.get_feat(rollout)[1:, 0]], dim=0)
     decoded = world_model.decoder(feat)
     return {key: _to_hwc_uint8(world_model, decoded[key]) for key in world_model.image_keys}
+
+
+@th.no_grad()
+def preference_alignment(
+    policy: Any,
+    obs: th.Tensor | Mapping[str, th.Tensor],
+    action: th.Tensor,
+    is_first: th.Tensor,
+) -> dict[str, float]:
+    """How close CRSPP's posterior of each observation is to the world model's (modes), and what
+    that costs the decoded picture: why a goal image shows the scene but not the object.
+
+    The decoder reads ``concat(deter, one-hot stoch)``; eq. 5 pulls CRSPP's feature towards the
+    world model's by its cosine, which a close ``deter`` alone already makes large while the
+    categorical classes, where the decoder places small objects, still differ.
+
+    :param policy: a RAIFPolicy built with CRSPP
+    :param obs: ``(T, C, H, W)`` uint8 frames (the model's layout), or a dict of them
+    :param action: ``(T, A)``, row ``t`` the action that led to ``o_t`` (zeros at a reset)
+    :param is_first: ``(T,)`` episode-start flags
+    :return: means over the ``T`` steps: ``feature_cosine`` (eq. 5's cosine), ``deter_cosine``,
+        ``stoch_agreement`` (fraction of categoricals with the world model's class), ``chance``
+        (``1 / classes``, the agreement of unrelated codes), ``reconstruction_mse`` (world-model
+        posterior decoded vs the frames) and ``preference_mse`` (CRSPP posterior decoded vs the
+        frames), both over pixels in ``[0, 1]`` and all cameras
+    """
+    crspp = policy.crspp
+    if crspp is None:
+        raise ValueError(
+            "preference alignment needs the CRSPP model: this RAIF was built with use_crspp=False"
+        )
+    world_model = policy.world_model
+    policy.set_training_mode(False)
+    inputs = world_model.preprocess(obs)
+    embed = world_model.encode_obs(obs)[None]
+    post, _ = world_model.rssm.observe(embed, action[None], is_first[None], sample=False)
+    pref, _ = crspp.observe(embed, is_first[None], sample=False)
+    feat, pref_feat = world_model.get_feat(post)[0], crspp.get_feat(pref)[0]
+    deter = post["deter"].shape[-1]
+    cosine = th.nn.functional.cosine_similarity
+    stats = {
+        "feature_cosine": cosine(pref_feat, feat, dim=-1).mean(),
+        "deter_cosine": cosine(pref_feat[:, :deter], feat[:, :deter], dim=-1).mean(),
+        "stoch_agreement": (pref["stoch"].argmax(-1) == post["stoch"].argmax(-1)).float().mean(),
+    }
+    errors: dict[str, list[th.Tensor]] = {"reconstruction_mse": [], "preference_mse": []}
+    for name, states in (("reconstruction_mse", feat), ("preference_mse", pref_feat)):
+        decoded = world_model.decoder(states)
+        for key in world_model.image_keys:
+            image = world_model.images_to_uint8(decoded[key]).float() / 255.0
+            errors[name].append(((image - inputs[key].float() / 255.0) ** 2).mean())
+    out = {key: float(value) for key, value in stats.items()}
+    out["chance"] = 1.0 / float(post["stoch"].shape[-1])
+    out.update({key: float(th.stack(values).mean()) for key, values in errors.items()})
+    return out
 
 
 def prediction_video(parts: Mapping[str, np.ndarray], max_sequences: int | None = None) -> np.ndarray:

@@ -32,6 +32,26 @@ class ZooRun:
     env_id: str
     seed: int
 
+    @property
+    def finished(self) -> bool:
+        """rl-zoo3 saved the final model (``<env name>.zip``): the run reached its budget."""
+        from huggingface_sb3 import EnvironmentName
+
+        return (self.path / f"{EnvironmentName(self.env_id)}.zip").exists()
+
+    @property
+    def wall_time_s(self) -> float | None:
+        """Training wall time from the benchmark's ``done.json`` (over all attempts when it was
+        resumed; ``None`` when the run has none or its total was not recorded)."""
+        try:
+            done = json.loads((self.path / "done.json").read_text())
+        except (OSError, ValueError):
+            return None
+        total = done.get(
+            "wall_time_total_s", done.get("wall_time_s") if not done.get("resumed_from") else None
+        )
+        return None if total is None else float(total)
+
 
 def _args_of(folder: Path) -> dict | None:
     import yaml

@@ -8,8 +8,11 @@ rl-zoo3 ``-f`` folder works) and writes into ``out``:
   column in bold, with the paper's Table 2 rows and budget beside ours where it has the env;
 * ``summary.json``: env id -> agent (the algo) -> ``acr_mean``, ``acr_std``, ``rs_mean``, ``rs_std``,
   ``sr_mean``, ``sr_std``, ``env_steps``, ``seeds``, ``first_step_sr_0.9`` (mean over seeds of the
-  env step at which the 100-episode success rate first reached 0.9; null if no seed got there) and
-  ``sr_0.9_seeds`` (how many did);
+  env step at which the 100-episode success rate first reached 0.9; null if no seed got there),
+  ``sr_0.9_seeds`` (how many did), ``wall_time_s`` (mean training time of a seed, from the
+  benchmark's ``done.json``; null where a seed has none) and ``per_seed`` (each seed's numbers);
+* runs that have not reached their budget (no final model: a sweep in progress) are left out, and
+  named under the table, unless ``include_unfinished``;
 * ``curves_<env name>.png``: success rate and return (100-episode moving averages) against env steps,
   mean over seeds with a band of +- one std, the expert's level dashed where it is known.
 
@@ -85,6 +88,7 @@ def _seed_metrics(run: ZooRun, episodes: dict[str, np.ndarray], window: int) -> 
         "episodes": len(episodes["return"]),
         "env_steps": int(episodes["env_steps"][-1]) if len(episodes["env_steps"]) else 0,
         "first_step_sr_0.9": first_step_reaching(episodes, 0.9, window),
+        "wall_time_s": run.wall_time_s,
     }
 
 
@@ -111,6 +115,8 @@ def summarize_runs(runs: list[ZooRun], window: int = 100) -> OrderedDict[str, Or
             row["seeds"] = len(seeds)
             row["first_step_sr_0.9"] = float(np.mean(reached)) if reached else None
             row["sr_0.9_seeds"] = len(reached)
+            times = [s["wall_time_s"] for s in seeds if s["wall_time_s"] is not None]
+            row["wall_time_s"] = float(np.mean(times)) if len(times) == len(seeds) else None
             row["per_seed"] = seeds
             summary[env_id][label] = row
     return summary
@@ -140,8 +146,8 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
         title = paper["results"].get(env_id, {}).get("task") or env_id
         lines += [f"### {title} (`{env_id}`)", ""]
         lines += [
-            "| agent | ACR | R-S | SR | env steps | seeds | first step SR >= 0.9 |",
-            "|---|---|---|---|---|---|---|",
+            "| agent | ACR | R-S | SR | env steps | seeds | first step SR >= 0.9 | minutes per seed |",
+            "|---|---|---|---|---|---|---|---|",
         ]
         best = {
             "acr": _best(rows, "acr", False),
@@ -156,8 +162,10 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
             acr = _cell(r["acr_mean"], r["acr_std"], 1, r["acr_mean"] == best["acr"])
             rs = _cell(r["rs_mean"], r["rs_std"], 2, r["rs_mean"] == best["rs"])
             sr = _cell(r["sr_mean"], r["sr_std"], 2, r["sr_mean"] == best["sr"])
+            minutes = "" if r.get("wall_time_s") is None else f"{r['wall_time_s'] / 60:.0f}"
             lines.append(
-                f"| {_display(agent)} | {acr} | {rs} | {sr} | {r['env_steps']:,} | {r['seeds']} | {reached} |"
+                f"| {_display(agent)} | {acr} | {rs} | {sr} | {r['env_steps']:,} | {r['seeds']} | {reached} "
+                f"| {minutes} |"
             )
         published = paper["results"].get(env_id)
         if published is not None:
@@ -166,11 +174,12 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
                 if key in published:
                     p = published[key]
                     cells = " | ".join(f"*{p[k][0]} ± {p[k][1]}*" for k in ("acr", "rs", "sr"))
-                    lines.append(f"| *{name} (paper)* | {cells} | *{budget:,}* | *{paper['seeds']}* | |")
+                    lines.append(f"| *{name} (paper)* | {cells} | *{budget:,}* | *{paper['seeds']}* | | |")
         lines.append("")
     lines.append(
         f"Over the last {window} training episodes of each seed; mean ± std over seeds (population std). "
-        "Best of our rows in bold; R-S: lower is better. Paper rows: Table 2 of the R-AIF paper."
+        "Best of our rows in bold; R-S: lower is better. Minutes: training wall time of a seed (the "
+        "benchmark's done.json; resumes added up). Paper rows: Table 2 of the R-AIF paper."
     )
     return "\n".join(lines)
 
@@ -245,9 +254,13 @@ def plot_env(runs: list[ZooRun], path: Path, window: int = 100, expert: float | 
     return path
 
 
-def write_report(log_folder: str | Path, out: str | Path, window: int = 100) -> dict[str, Any]:
+def write_report(
+    log_folder: str | Path, out: str | Path, window: int = 100, include_unfinished: bool = False
+) -> dict[str, Any]:
     """Write ``table.md``, ``summary.json`` and one ``curves_<env>.png`` per env into ``out``.
 
+    :param include_unfinished: also report runs that have not reached their budget (no final
+        model yet: a sweep in progress); by default they are left out and ``table.md`` names them
     :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
     :return: the summary (as written to ``summary.json``)
     """
@@ -256,14 +269,22 @@ def write_report(log_folder: str | Path, out: str | Path, window: int = 100) -> 
         raise FileNotFoundError(
             f"no rl-zoo3 run under {log_folder} (expected <algo>/<env>_<n>/ folders with Monitor CSVs)"
         )
+    unfinished = [] if include_unfinished else [run for run in runs if not run.finished]
+    runs = [run for run in runs if run not in unfinished]
+    if not runs:
+        raise FileNotFoundError(
+            f"no finished run under {log_folder} ({len(unfinished)} still running or interrupted; "
+            "include_unfinished=True / --include-unfinished reports them)"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     summary = summarize_runs(runs, window)
-    (out / "table.md").write_text(format_table2(summary, load_paper_table(), window) + "\n")
-    compact = {
-        env: {label: {k: v for k, v in row.items() if k != "per_seed"} for label, row in rows.items()}
-        for env, rows in summary.items()
-    }
+    table = format_table2(summary, load_paper_table(), window)
+    if unfinished:
+        names = ", ".join(f"{run.algo} {run.env_id} seed {run.seed}" for run in unfinished)
+        table += f"\n\nLeft out, not finished: {names}."
+    (out / "table.md").write_text(table + "\n")
+    compact = {env: {label: dict(row) for label, row in rows.items()} for env, rows in summary.items()}
     (out / "summary.json").write_text(json.dumps(compact, indent=1) + "\n")
     envs: OrderedDict[str, list[ZooRun]] = OrderedDict()
     for run in runs:

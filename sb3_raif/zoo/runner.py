@@ -9,6 +9,11 @@ the replay buffer included), and
 * skips a run whose ``done.json`` exists (a finished run),
 * resumes an interrupted run from its newest checkpoint: model, replay buffer and counters, then
   ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to.
+
+Each checkpoint also writes ``timing.json`` (the training wall time up to it, over all attempts),
+so ``done.json`` has the run's total time when it was resumed (the work after the last checkpoint
+of an interrupted attempt is redone and not counted). ``command`` replaces rl-zoo3's
+``command.txt`` (its ``sys.argv``, which inside a Ray worker is the worker's).
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ __all__ = ["DONE_FILE", "run", "run_dir"]
 
 #: Written into a run's folder when it has finished (its budget, wall time, checkpoint resumes).
 DONE_FILE = "done.json"
+#: The training wall time up to the newest checkpoint, over all attempts of the run.
+TIMING_FILE = "timing.json"
 CHECKPOINT_PREFIX = "rl_model"
 
 
@@ -57,6 +64,7 @@ def run(
     conf_file: str | None = None,
     device: str = "auto",
     verbose: int = 0,
+    command: str | None = None,
 ) -> dict[str, Any]:
     """Train (or resume, or skip) one run; return the contents of its ``done.json``.
 
@@ -70,6 +78,8 @@ def run(
     :param conf_file: hyperparameter file (default: this package's ``<algo>.yml``)
     :param device: torch device
     :param verbose: rl-zoo3 verbosity
+    :param command: the command line to record in the run's ``command.txt`` (default: rl-zoo3's,
+        this process's ``sys.argv``)
     """
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -106,20 +116,33 @@ def run(
     setup = manager.setup_experiment()
     assert setup is not None, "rl-zoo3 returns no model only when optimizing hyperparameters"
     model: Any = setup[0]
+    if command is not None:
+        atomic_write_text(Path(manager.params_path) / "command.txt", command + "\n")
     if checkpoint is not None and checkpoint.replay_buffer is not None:
         model.load_replay_buffer(checkpoint.replay_buffer)
     has_buffer = hasattr(model, "save_replay_buffer") and getattr(model, "replay_buffer", None) is not None
+    before = _time_before(folder, checkpoint.steps) if checkpoint is not None else 0.0
+
+    def record_time(num_timesteps: int) -> None:
+        if before is not None:
+            seconds = round(before + time.time() - start, 1)
+            atomic_write_text(
+                folder / TIMING_FILE, json.dumps({"steps": num_timesteps, "wall_time_s": seconds})
+            )
+
     saver = KeepLastCheckpoints(
         max(checkpoint_freq // manager.n_envs, 1),
         str(folder),
         name_prefix=CHECKPOINT_PREFIX,
         save_replay_buffer=has_buffer,
         keep_last=1,
+        on_save=record_time,
     )
     remaining = steps - (model.num_timesteps if checkpoint is not None else 0)
     model.learn(remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=checkpoint is None)
     manager.save_trained_model(model)
     model.env.close()
+    this_attempt = time.time() - start
     done = {
         "algo": algo,
         "env_id": env_id,
@@ -127,7 +150,21 @@ def run(
         "steps": steps,
         "num_timesteps": int(model.num_timesteps),
         "resumed_from": checkpoint.steps if checkpoint is not None else None,
-        "wall_time_s": round(time.time() - start, 1),  # of this attempt (the last, when resumed)
+        "wall_time_s": round(this_attempt, 1),  # of this attempt (the last, when resumed)
+        # over all attempts up to the checkpoint resumed from, plus this one (None: not recorded)
+        "wall_time_total_s": None if before is None else round(before + this_attempt, 1),
     }
     atomic_write_text(folder / DONE_FILE, json.dumps(done, indent=1) + "\n")
     return done
+
+
+def _time_before(folder: Path, checkpoint_steps: int) -> float | None:
+    """The training wall time up to the checkpoint a run resumes from, if it was recorded."""
+    path = folder / TIMING_FILE
+    try:
+        timing = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if timing.get("steps") != checkpoint_steps:
+        return None  # interrupted between the checkpoint and its timing: unknown
+    return float(timing["wall_time_s"])
