@@ -306,7 +306,8 @@ class CRSPP(LatentStateModel):
             shared encoder).
         :param is_first: ``(B, T)`` reset flags.
         :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter``, ``stoch`` and
-            ``logits`` (the logits for ``crspp_target="expected"`` and the agreement metric).
+            ``logits`` (needed by ``crspp_target="expected"``; the agreement metric falls back
+            to the classes of ``stoch`` without them).
         :param rho: ``(B, T)`` preference rates in ``[-1, 1]`` (``rho_t`` belongs to ``o_t``).
         :param state: CRSPP state before ``t = 0``, or ``None``.
         :param compiled: filter through ``torch.compile`` blocks (see ``observe``).
@@ -357,7 +358,10 @@ class CRSPP(LatentStateModel):
                 "similarity_neg": (cos_sg * neg).sum() / neg.sum(),
                 "positive_fraction": pos.mean(),
                 "kl_raw": (kl_raw * pos).sum() / n_pos,
-                "stoch_agreement": (post["logits"].argmax(-1) == wm_post["logits"].argmax(-1))
+                # (a target without logits: its one-hot classes)
+                "stoch_agreement": (
+                    post["logits"].argmax(-1) == wm_post.get("logits", wm_post["stoch"]).argmax(-1)
+                )
                 .to(embed.dtype)
                 .mean(),
             }
