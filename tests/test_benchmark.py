@@ -98,6 +98,9 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     # the total time adds the first attempt's time up to its checkpoint to the second attempt's
     assert done["wall_time_total_s"] == pytest.approx(timing["wall_time_s"] + done["wall_time_s"], abs=0.11)
     assert (folder / "sb3_raif-PixelMountainCar-v0" / "command.txt").read_text() == command + "\n"
+    # what the result was made with
+    assert {"python", "torch", "stable_baselines3", "rl_zoo3", "gymnasium", "sb3_raif"} <= set(done["versions"])
+    assert done["machine"]["cpus"] >= 1 and "platform" in done["machine"]
     episodes = read_monitor_episodes(folder)
     assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
     np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])

@@ -24,7 +24,6 @@ import argparse
 import datetime
 import json
 import os
-import platform
 import time
 from pathlib import Path
 from typing import Any
@@ -122,26 +121,9 @@ def evaluate_expert(
 
 
 def _versions() -> dict[str, str]:
-    import gymnasium
-    import stable_baselines3
+    from sb3_raif.common.provenance import versions
 
-    import sb3_raif.envs
-
-    out = {
-        "python": platform.python_version(),
-        "stable_baselines3": stable_baselines3.__version__,
-        "gymnasium": gymnasium.__version__,
-    }
-    try:
-        import rl_zoo3
-
-        out["rl_zoo3"] = rl_zoo3.__version__
-    except ImportError:  # pragma: no cover
-        pass
-    version_file = Path(sb3_raif.envs.__file__).parents[1] / "version.txt"
-    if version_file.exists():
-        out["sb3_raif"] = version_file.read_text().strip()
-    return out
+    return versions()
 
 
 _INFO_ORDER = ("env_id", "algo", "success_rate", "mean_return", "std_return", "mean_length", "episodes",

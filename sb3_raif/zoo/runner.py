@@ -85,6 +85,7 @@ def run(
 
     import sb3_raif  # noqa: F401  (env ids)
     from sb3_raif.common.checkpoints import KeepLastCheckpoints, latest_checkpoint
+    from sb3_raif.common.provenance import machine, versions
     from sb3_raif.zoo import hyperparams_file, register_algos
 
     register_algos()
@@ -153,6 +154,8 @@ def run(
         "wall_time_s": round(this_attempt, 1),  # of this attempt (the last, when resumed)
         # over all attempts up to the checkpoint resumed from, plus this one (None: not recorded)
         "wall_time_total_s": None if before is None else round(before + this_attempt, 1),
+        "versions": versions(),
+        "machine": machine(),
     }
     atomic_write_text(folder / DONE_FILE, json.dumps(done, indent=1) + "\n")
     return done
