@@ -329,6 +329,10 @@ def main(argv: list[str] | None = None) -> int:
         "--offset", type=float, default=None, help="R-S reward offset per step (default: from the run)"
     )
     parser.add_argument(
+        "--until-step", type=int, default=None,
+        help="rl-zoo3 folder: every run as it stood at this many env steps (an equal budget)",
+    )  # fmt: skip
+    parser.add_argument(
         "--include-unfinished", action="store_true",
         help="rl-zoo3 folder: also report runs without their final model (a sweep in progress)",
     )  # fmt: skip
@@ -337,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         from sb3_raif.zoo.report import write_report
 
         try:
-            write_report(args.inputs[0], args.out, args.window, args.include_unfinished)
+            write_report(args.inputs[0], args.out, args.window, args.include_unfinished, args.until_step)
         except FileNotFoundError as error:
             print(f"error: {error}", file=sys.stderr)
             return 2

@@ -58,6 +58,12 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     assert set(mc["raif"]) >= {"acr_mean", "acr_std", "rs_mean", "rs_std", "sr_mean", "sr_std", "env_steps",
                                "seeds", "first_step_sr_0.9"}  # fmt: skip
     assert json.loads((report / "summary.json").read_text()) == summary
+    # at an equal, smaller budget: only the episodes that had ended by then
+    cut = min(s["env_steps"] for s in mc["raif"]["per_seed"]) - 1
+    limited = write_report(out, seed_data / "report_cut", until_step=cut)[ENV_ID]["raif"]
+    assert all(s["env_steps"] <= cut for s in limited["per_seed"])
+    assert sum(s["episodes"] for s in limited["per_seed"]) < sum(s["episodes"] for s in mc["raif"]["per_seed"])
+    assert f"as it stood at {cut:,} env steps" in (seed_data / "report_cut" / "table.md").read_text()
     per_seed = mc["raif"]["per_seed"]
     assert [s["seed"] for s in per_seed] == [0, 1] and all(s["wall_time_s"] > 0 for s in per_seed)
     assert mc["raif"]["wall_time_s"] == pytest.approx(np.mean([s["wall_time_s"] for s in per_seed]))

@@ -92,11 +92,26 @@ def _seed_metrics(run: ZooRun, episodes: dict[str, np.ndarray], window: int) -> 
     }
 
 
-def summarize_runs(runs: list[ZooRun], window: int = 100) -> OrderedDict[str, OrderedDict[str, dict]]:
-    """pixel env id -> agent (algo, ``<algo>-state``) -> the summary of its seeds (module docstring)."""
+def _episodes(run: ZooRun, until_step: int | None) -> dict[str, np.ndarray]:
+    """The run's episodes, only those that ended by ``until_step`` env steps when it is given."""
+    episodes = read_monitor_episodes(run.path)
+    if until_step is None:
+        return episodes
+    keep = episodes["env_steps"] <= until_step
+    return {key: value[keep] for key, value in episodes.items()}
+
+
+def summarize_runs(
+    runs: list[ZooRun], window: int = 100, until_step: int | None = None
+) -> OrderedDict[str, OrderedDict[str, dict]]:
+    """pixel env id -> agent (algo, ``<algo>-state``) -> the summary of its seeds (module docstring).
+
+    :param until_step: count only the episodes that ended by this many env steps (an equal budget
+        for runs of different lengths); ``None``: all
+    """
     groups: OrderedDict[str, OrderedDict[str, list[dict]]] = OrderedDict()
     for run in runs:
-        episodes = read_monitor_episodes(run.path)
+        episodes = _episodes(run, until_step)
         if not len(episodes["return"]):
             continue
         groups.setdefault(_pixel_id(run.env_id), OrderedDict()).setdefault(_agent(run), []).append(
@@ -221,7 +236,13 @@ def expert_level(env_id: str) -> float | None:
     return float(value) if value is not None else None
 
 
-def plot_env(runs: list[ZooRun], path: Path, window: int = 100, expert: float | None = None) -> Path:
+def plot_env(
+    runs: list[ZooRun],
+    path: Path,
+    window: int = 100,
+    expert: float | None = None,
+    until_step: int | None = None,
+) -> Path:
     """Success rate and return against env steps for one env, a line per agent."""
     import matplotlib
 
@@ -231,7 +252,7 @@ def plot_env(runs: list[ZooRun], path: Path, window: int = 100, expert: float | 
     fig, (ax_sr, ax_ret) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
     by_label: OrderedDict[str, list[dict[str, np.ndarray]]] = OrderedDict()
     for run in runs:
-        episodes = read_monitor_episodes(run.path)
+        episodes = _episodes(run, until_step)
         if len(episodes["return"]):
             by_label.setdefault(_display(_agent(run)), []).append(episodes)
     for label, seeds in by_label.items():
@@ -255,10 +276,16 @@ def plot_env(runs: list[ZooRun], path: Path, window: int = 100, expert: float | 
 
 
 def write_report(
-    log_folder: str | Path, out: str | Path, window: int = 100, include_unfinished: bool = False
+    log_folder: str | Path,
+    out: str | Path,
+    window: int = 100,
+    include_unfinished: bool = False,
+    until_step: int | None = None,
 ) -> dict[str, Any]:
     """Write ``table.md``, ``summary.json`` and one ``curves_<env>.png`` per env into ``out``.
 
+    :param until_step: report every run as it stood at this many env steps (its episodes that had
+        ended by then), e.g. to compare runs of different budgets at an equal one
     :param include_unfinished: also report runs that have not reached their budget (no final
         model yet: a sweep in progress); by default they are left out and ``table.md`` names them
     :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
@@ -278,8 +305,12 @@ def write_report(
         )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarize_runs(runs, window)
+    summary = summarize_runs(runs, window, until_step)
     table = format_table2(summary, load_paper_table(), window)
+    if until_step is not None:
+        table += (
+            f"\n\nEvery run as it stood at {until_step:,} env steps (the episodes that had ended by then)."
+        )
     if unfinished:
         names = ", ".join(f"{run.algo} {run.env_id} seed {run.seed}" for run in unfinished)
         table += f"\n\nLeft out, not finished: {names}."
@@ -291,5 +322,5 @@ def write_report(
         envs.setdefault(_pixel_id(run.env_id), []).append(run)
     for env_id, env_runs in envs.items():
         name = env_id.split("/", 1)[-1]
-        plot_env(env_runs, out / f"curves_{name}.png", window, expert_level(env_id))
+        plot_env(env_runs, out / f"curves_{name}.png", window, expert_level(env_id), until_step)
     return compact
