@@ -62,7 +62,8 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     cut = min(s["env_steps"] for s in mc["raif"]["per_seed"]) - 1
     limited = write_report(out, seed_data / "report_cut", until_step=cut)[ENV_ID]["raif"]
     assert all(s["env_steps"] <= cut for s in limited["per_seed"])
-    assert sum(s["episodes"] for s in limited["per_seed"]) < sum(s["episodes"] for s in mc["raif"]["per_seed"])
+    episodes = [sum(s["episodes"] for s in row["per_seed"]) for row in (limited, mc["raif"])]
+    assert episodes[0] < episodes[1]
     assert f"as it stood at {cut:,} env steps" in (seed_data / "report_cut" / "table.md").read_text()
     per_seed = mc["raif"]["per_seed"]
     assert [s["seed"] for s in per_seed] == [0, 1] and all(s["wall_time_s"] > 0 for s in per_seed)
@@ -105,7 +106,8 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     assert done["wall_time_total_s"] == pytest.approx(timing["wall_time_s"] + done["wall_time_s"], abs=0.11)
     assert (folder / "sb3_raif-PixelMountainCar-v0" / "command.txt").read_text() == command + "\n"
     # what the result was made with
-    assert {"python", "torch", "stable_baselines3", "rl_zoo3", "gymnasium", "sb3_raif"} <= set(done["versions"])
+    packages = {"python", "torch", "stable_baselines3", "rl_zoo3", "gymnasium", "sb3_raif"}
+    assert packages <= set(done["versions"])
     assert done["machine"]["cpus"] >= 1 and "platform" in done["machine"]
     episodes = read_monitor_episodes(folder)
     assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
