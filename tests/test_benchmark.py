@@ -62,6 +62,7 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     cut = min(s["env_steps"] for s in mc["raif"]["per_seed"]) - 1
     limited = write_report(out, seed_data / "report_cut", until_step=cut)[ENV_ID]["raif"]
     assert all(s["env_steps"] <= cut for s in limited["per_seed"])
+    assert limited["wall_time_s"] is None  # the runs' times are of their whole budget
     episodes = [sum(s["episodes"] for s in row["per_seed"]) for row in (limited, mc["raif"])]
     assert episodes[0] < episodes[1]
     assert f"as it stood at {cut:,} env steps" in (seed_data / "report_cut" / "table.md").read_text()
@@ -149,6 +150,10 @@ def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_d
     # a seed without a total time makes the mean unknown rather than wrong
     assert summary[ENV_ID]["raif"]["seeds"] == 2 and summary[ENV_ID]["raif"]["wall_time_s"] is None
     assert "Left out" not in (seed_data / "report3" / "table.md").read_text()
+    # the small files alone (no models, no checkpoints: what a results folder keeps) still count
+    for path in out.glob("raif/*/*.zip"):
+        path.unlink()
+    assert write_report(out, seed_data / "report4")[ENV_ID]["raif"]["seeds"] == 2
 
 
 def test_first_step_reaching_needs_a_full_window():

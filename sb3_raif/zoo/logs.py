@@ -34,10 +34,13 @@ class ZooRun:
 
     @property
     def finished(self) -> bool:
-        """rl-zoo3 saved the final model (``<env name>.zip``): the run reached its budget."""
+        """The run reached its budget: the benchmark's ``done.json`` (kept with the small log files
+        when the models are not) or rl-zoo3's final model ``<env name>.zip``."""
         from huggingface_sb3 import EnvironmentName
 
-        return (self.path / f"{EnvironmentName(self.env_id)}.zip").exists()
+        return (self.path / "done.json").exists() or (
+            self.path / f"{EnvironmentName(self.env_id)}.zip"
+        ).exists()
 
     @property
     def wall_time_s(self) -> float | None:

@@ -114,9 +114,10 @@ def summarize_runs(
         episodes = _episodes(run, until_step)
         if not len(episodes["return"]):
             continue
-        groups.setdefault(_pixel_id(run.env_id), OrderedDict()).setdefault(_agent(run), []).append(
-            _seed_metrics(run, episodes, window)
-        )
+        metrics = _seed_metrics(run, episodes, window)
+        if until_step is not None:
+            metrics["wall_time_s"] = None  # the run's time is of its whole budget, not of the cut
+        groups.setdefault(_pixel_id(run.env_id), OrderedDict()).setdefault(_agent(run), []).append(metrics)
     summary: OrderedDict[str, OrderedDict[str, dict]] = OrderedDict()
     for env_id, agents in groups.items():
         summary[env_id] = OrderedDict()
