@@ -241,8 +241,17 @@ def test_expected_target_option_uses_the_posterior_probabilities(world_model):
     torch.manual_seed(31)
     _, _, paper = make_crspp(world_model).loss(embed, is_first, other, rho)
     assert paper["crspp/contrast"] != pytest.approx(metrics["crspp/contrast"], abs=1e-4)
+    # "mode": the plain cosine to the posterior's most likely classes, whatever was drawn
+    torch.manual_seed(31)
+    _, post, by_mode = make_crspp(world_model, crspp_target="mode").loss(embed, is_first, other, rho)
+    hard = torch.nn.functional.one_hot(wm_post["logits"].argmax(-1), PRESET.classes).float()
+    target = torch.cat([wm_post["deter"], hard.flatten(-2)], -1)
+    cos = torch.nn.functional.cosine_similarity(crspp.get_feat(post).detach(), target, dim=-1)
+    assert by_mode["crspp/contrast"] == pytest.approx(
+        float(-PRESET.contrast_scale * (rho * cos).mean()), abs=1e-6
+    )
     with pytest.raises(ValueError, match="crspp_target"):
-        PRESET.replace(crspp_target="mode")
+        PRESET.replace(crspp_target="probs")
 
 
 def test_no_gradient_into_world_model_posterior(world_model):

@@ -114,10 +114,11 @@ class Preset:
     :param crspp_kl_average: how eq. 5's masked KL is averaged: ``"batch"`` (over all ``B x T``
         steps, as eq. 5 and the authors' code) or ``"positive"`` (over the ``rho > 0`` steps only).
     :param crspp_target: the world-model state eq. 5's cosine compares with: ``"sample"`` (the
-        paper's ``s_t ~ sg(q_theta(s_t | o_t))``, the default) or ``"expected"`` (the cosine's exact
+        paper's ``s_t ~ sg(q_theta(s_t | o_t))``, the default), ``"expected"`` (the cosine's exact
         expectation over that sample, computed from the posterior's probabilities: the same
         objective without the noise of one draw, which at small budgets, with a near-uniform
-        posterior, is most of the target; docs/pictures.md).
+        posterior, is most of the target) or ``"mode"`` (the posterior's most likely classes: not
+        eq. 5's expectation, but the state the goal images decode); docs/pictures.md.
     :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
     :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
     :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
@@ -250,7 +251,7 @@ class Preset:
         choices = {
             "actor_dist": ("normal", "tanh_normal"),
             "crspp_kl_average": ("batch", "positive"),
-            "crspp_target": ("sample", "expected"),
+            "crspp_target": ("sample", "expected", "mode"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:

@@ -23,7 +23,7 @@ Training (eq. 5), per step ``t`` of a replayed ``B x T`` batch with preference r
 
 with ``s_hat_t ~ q_phi`` (CRSPP posterior sample) and ``s_t`` the world-model posterior sample
 (or, with ``preset.crspp_target="expected"``, the cosine's exact expectation over that sample:
-:func:`expected_cosine_to_sample`).
+:func:`expected_cosine_to_sample`; with ``"mode"``, the posterior's most likely classes).
 
 Behaviour (eq. 7-8): :meth:`CRSPP.imagine` rolls the action-free prior ``H`` steps from the CRSPP
 posterior of every start row ("preference rollout"); the behaviour objective compares it with the
@@ -306,7 +306,7 @@ class CRSPP(LatentStateModel):
             shared encoder).
         :param is_first: ``(B, T)`` reset flags.
         :param wm_post: world-model posterior ``(B, T, ...)`` with ``deter``, ``stoch`` and
-            ``logits`` (needed by ``crspp_target="expected"``; the agreement metric falls back
+            ``logits`` (needed by ``crspp_target="expected"`` and ``"mode"``; the agreement metric falls back
             to the classes of ``stoch`` without them).
         :param rho: ``(B, T)`` preference rates in ``[-1, 1]`` (``rho_t`` belongs to ``o_t``).
         :param state: CRSPP state before ``t = 0``, or ``None``.
@@ -343,7 +343,10 @@ class CRSPP(LatentStateModel):
             probs = unimix_probs(wm_post["logits"].detach(), self.unimix)
             cos = expected_cosine_to_sample(self.get_feat(post), wm_post["deter"].detach(), probs)
         else:
-            wm_feat = torch.cat([wm_post["deter"].detach(), wm_post["stoch"].detach().flatten(-2)], dim=-1)
+            stoch = wm_post["stoch"].detach()
+            if p.crspp_target == "mode":
+                stoch = torch.nn.functional.one_hot(wm_post["logits"].detach().argmax(-1), stoch.shape[-1])
+            wm_feat = torch.cat([wm_post["deter"].detach(), stoch.to(embed.dtype).flatten(-2)], dim=-1)
             cos = cosine_to_target(self.get_feat(post), wm_feat)  # (B, T)
         contrast_term = -p.contrast_scale * (rho * cos).mean()
         loss = kl_term + contrast_term
