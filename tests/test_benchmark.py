@@ -79,27 +79,33 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     assert {r["status"] for r in results} == {"skipped"} and len(again) == 4
 
 
-def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch):
+def _killed_at_first_checkpoint(monkeypatch, out, where: str):
+    """Start raif seed 0 for 300 steps and kill it at its first checkpoint (150 steps): after the
+    whole save (``where="_on_rollout_end"``) or after its files, before its timing (``"_prune"``)."""
     from sb3_raif.common.checkpoints import KeepLastCheckpoints
 
-    out = seed_data / "logs"
-    original = KeepLastCheckpoints._on_rollout_end
+    original = getattr(KeepLastCheckpoints, where)
 
     def killed(self):
-        saving = getattr(self, "_pending", False)
+        saving = where == "_prune" or getattr(self, "_pending", False)
         original(self)
         if saving:
             raise RuntimeError("killed after the first checkpoint")
 
-    monkeypatch.setattr(KeepLastCheckpoints, "_on_rollout_end", killed)
+    monkeypatch.setattr(KeepLastCheckpoints, where, killed)
     with pytest.raises(RuntimeError, match="killed"):
         run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
-    folder = run_dir(out, "raif", ENV_ID, 0)
+    monkeypatch.setattr(KeepLastCheckpoints, where, original)
+    return run_dir(out, "raif", ENV_ID, 0)
+
+
+def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch):
+    out = seed_data / "logs"
+    folder = _killed_at_first_checkpoint(monkeypatch, out, "_on_rollout_end")
     assert not (folder / DONE_FILE).exists()
     first_part = read_monitor_episodes(folder)
     timing = json.loads((folder / TIMING_FILE).read_text())
     assert timing["steps"] == 150 and timing["wall_time_s"] > 0
-    monkeypatch.setattr(KeepLastCheckpoints, "_on_rollout_end", original)
     command = "python -m sb3_raif.benchmark --algos raif --steps 300"
     done = run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150, command=command)
     assert done["resumed_from"] == 150 and done["num_timesteps"] == 300
@@ -117,22 +123,10 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
 
 
 def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_data, monkeypatch):
-    from sb3_raif.common.checkpoints import KeepLastCheckpoints
-
     out = seed_data / "logs_timing"
-    original = KeepLastCheckpoints._prune
-
-    def killed(self):
-        original(self)
-        raise RuntimeError("killed after the first checkpoint")
-
-    monkeypatch.setattr(KeepLastCheckpoints, "_prune", killed)
-    with pytest.raises(RuntimeError, match="killed"):
-        run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
-    folder = run_dir(out, "raif", ENV_ID, 0)
+    folder = _killed_at_first_checkpoint(monkeypatch, out, "_prune")
     # killed after the save but before its time was written: the timing is of another checkpoint
     assert not (folder / TIMING_FILE).exists()
-    monkeypatch.setattr(KeepLastCheckpoints, "_prune", original)
     with pytest.raises(FileNotFoundError, match="no finished run"):
         write_report(out, seed_data / "report0")
     assert write_report(out, seed_data / "report1", include_unfinished=True)[ENV_ID]["raif"]["seeds"] == 1
