@@ -338,7 +338,7 @@ class CRSPP(LatentStateModel):
         count = n_pos.clamp(min=1.0) if p.crspp_kl_average == "positive" else rho.numel()
         kl_term = (kl_step * pos).sum() / count
         # Contrast term of eq. 5: cos(s_hat_t, sg(s_t)) over concat(deter, flat one-hot stoch),
-        # with the sampled s_t or (crspp_target="expected") the exact expectation over it.
+        # with the sampled s_t, the exact expectation over it ("expected") or its modes ("mode").
         if p.crspp_target == "expected":
             probs = unimix_probs(wm_post["logits"].detach(), self.unimix)
             cos = expected_cosine_to_sample(self.get_feat(post), wm_post["deter"].detach(), probs)
