@@ -182,11 +182,12 @@ class PreferredImagesCallback(_ReplayPictureCallback):
         batch = self._window(1, self.length)
         if batch is None or (self.mode == "open_loop" and batch.action.shape[1] <= self.context):
             return False
-        policy: Any = self.model.policy
+        model: Any = self.model  # a RAIF (checked at init)
+        policy = model.policy
         obs = {k: v[0] for k, v in batch.obs.items()} if isinstance(batch.obs, dict) else batch.obs[0]
         goals = visualization.preferred_images(
             policy, obs, batch.is_first[0], mode=self.mode, context=self.context,
-            horizon=int(getattr(self.model, "imagination_horizon", 8)),
+            horizon=model.imagination_horizon,
         )  # fmt: skip
         inputs = policy.world_model.preprocess(obs)
         for camera, goal in goals.items():

@@ -42,7 +42,13 @@ from sb3_raif.common.networks import LayerNormGRUCell
 from sb3_raif.common.presets import Preset
 from sb3_raif.raif.world_model import LatentStateModel, tensors_to_floats
 
-__all__ = ["CRSPP", "balanced_kl_per_step", "cosine_to_target", "expected_cosine_to_sample"]
+__all__ = [
+    "CRSPP",
+    "balanced_kl_per_step",
+    "class_agreement",
+    "cosine_to_target",
+    "expected_cosine_to_sample",
+]
 
 State = dict[str, torch.Tensor]
 
@@ -101,6 +107,19 @@ def expected_cosine_to_sample(
         mean = torch.cat([deter, probs.flatten(-2)], dim=-1)
         norm = torch.sqrt((deter * deter).sum(-1) + probs.shape[-2])
     return torch.linalg.vecdot(x, mean) / (torch.linalg.vector_norm(x, dim=-1).clamp(min=eps) * norm)
+
+
+def class_agreement(states: Mapping[str, torch.Tensor], target: Mapping[str, torch.Tensor]) -> torch.Tensor:
+    """Share of the ``S`` categoricals whose most likely class is the target's (``1 / C`` by chance).
+
+    Goal images decode these modes, so they need it high (docs/pictures.md).
+
+    :param states: ``{"logits": (..., S, C)}``.
+    :param target: ``{"logits": ...}``, or without logits ``{"stoch": (..., S, C)}`` (its classes).
+    :return: a scalar tensor, the mean over all leading dimensions and categoricals.
+    """
+    reference = target["logits"] if "logits" in target else target["stoch"]
+    return (states["logits"].argmax(-1) == reference.argmax(-1)).float().mean()
 
 
 def cosine_to_target(x: torch.Tensor, target: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -361,12 +380,7 @@ class CRSPP(LatentStateModel):
                 "similarity_neg": (cos_sg * neg).sum() / neg.sum(),
                 "positive_fraction": pos.mean(),
                 "kl_raw": (kl_raw * pos).sum() / n_pos,
-                # (a target without logits: its one-hot classes)
-                "stoch_agreement": (
-                    post["logits"].argmax(-1) == wm_post.get("logits", wm_post["stoch"]).argmax(-1)
-                )
-                .to(embed.dtype)
-                .mean(),
+                "stoch_agreement": class_agreement(post, wm_post),
             }
         metrics = tensors_to_floats({f"crspp/{k}": v for k, v in terms.items()})
         return loss, post, metrics

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_raif.raif.preference import class_agreement, cosine_to_target
+
 PREFERENCE_MODES = ("posterior", "ahead", "open_loop")
 
 
@@ -186,11 +188,10 @@ def preference_alignment(
     pref, _ = crspp.observe(embed, is_first[None], sample=False)
     feat, pref_feat = world_model.get_feat(post)[0], crspp.get_feat(pref)[0]
     deter = post["deter"].shape[-1]
-    cosine = th.nn.functional.cosine_similarity
     stats = {
-        "feature_cosine": cosine(pref_feat, feat, dim=-1).mean(),
-        "deter_cosine": cosine(pref_feat[:, :deter], feat[:, :deter], dim=-1).mean(),
-        "stoch_agreement": (pref["stoch"].argmax(-1) == post["stoch"].argmax(-1)).float().mean(),
+        "feature_cosine": cosine_to_target(pref_feat, feat).mean(),
+        "deter_cosine": cosine_to_target(pref_feat[:, :deter], feat[:, :deter]).mean(),
+        "stoch_agreement": class_agreement(pref, post),
     }
     errors: dict[str, list[th.Tensor]] = {"reconstruction_mse": [], "preference_mse": []}
     for name, states in (("reconstruction_mse", feat), ("preference_mse", pref_feat)):

@@ -38,7 +38,9 @@ class ZooRun:
         when the models are not) or rl-zoo3's final model ``<env name>.zip``."""
         from huggingface_sb3 import EnvironmentName
 
-        return (self.path / "done.json").exists() or (
+        from sb3_raif.zoo.runner import DONE_FILE
+
+        return (self.path / DONE_FILE).exists() or (
             self.path / f"{EnvironmentName(self.env_id)}.zip"
         ).exists()
 
@@ -46,8 +48,10 @@ class ZooRun:
     def wall_time_s(self) -> float | None:
         """Training wall time from the benchmark's ``done.json`` (over all attempts when it was
         resumed; ``None`` when the run has none or its total was not recorded)."""
+        from sb3_raif.zoo.runner import DONE_FILE
+
         try:
-            done = json.loads((self.path / "done.json").read_text())
+            done = json.loads((self.path / DONE_FILE).read_text())
         except (OSError, ValueError):
             return None
         total = done.get(
