@@ -10,7 +10,7 @@ from sb3_raif.benchmark import main as benchmark_main
 from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import first_step_reaching, write_report
-from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, run, run_dir
+from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 DEBUG = {
@@ -118,6 +118,9 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     assert done["machine"]["cpus"] >= 1 and "platform" in done["machine"]
     episodes = read_monitor_episodes(folder)
     assert len(episodes["return"]) > len(first_part["return"]), "the Monitor CSV was appended to"
+    lines = (folder / "0.monitor.csv").read_text().splitlines()
+    assert lines[1] == "r,l,t,is_success,episode_success"
+    assert {line.count(",") for line in lines[1:]} == {4}, "the resume appended rows of the same columns"
     np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])
     assert run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG) == done, "a finished run is skipped"
 
@@ -148,6 +151,29 @@ def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_d
     for path in out.glob("raif/*/*.zip"):
         path.unlink()
     assert write_report(out, seed_data / "report4")[ENV_ID]["raif"]["seeds"] == 2
+
+
+def _monitor_csv(path, columns, rows):
+    body = "\n".join(",".join(str(v) for v in row) for row in rows)
+    path.write_text('#{"t_start": 0.0, "env_id": "x"}\n' + ",".join(columns) + "\n" + body + "\n")
+
+
+def test_an_episode_that_succeeded_once_counts_as_a_success(tmp_path):
+    # Meta-World continues after success: the last step's is_success is not the episode's success.
+    rows = [(-470, 160, 1.0, False, True), (-480, 160, 2.0, False, False), (-10, 160, 3.0, True, True)]
+    _monitor_csv(tmp_path / "0.monitor.csv", ["r", "l", "t", "is_success", "episode_success"], rows)
+    np.testing.assert_array_equal(read_monitor_episodes(tmp_path)["success"], [True, False, True])
+    # a CSV of a run made before episode_success was recorded: the last step's flag
+    old = tmp_path / "old"
+    old.mkdir()
+    rows = [(-80, 40, 1.0, True), (-200, 100, 2.0, False)]
+    _monitor_csv(old / "0.monitor.csv", ["r", "l", "t", "is_success"], rows)
+    np.testing.assert_array_equal(read_monitor_episodes(old)["success"], [True, False])
+    # resuming it keeps its columns (appended rows have no header); a new run records both flags
+    assert _monitor_keywords(old, ENV_ID, resuming=True) == ("is_success",)
+    assert _monitor_keywords(tmp_path, ENV_ID, resuming=True) == ("is_success", "episode_success")
+    assert _monitor_keywords(old, ENV_ID, resuming=False) == ("is_success", "episode_success")
+    assert _monitor_keywords(old, "Pendulum-v1", resuming=False) == ("is_success",)  # no EpisodeSuccess there
 
 
 def test_first_step_reaching_needs_a_full_window():

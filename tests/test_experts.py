@@ -98,6 +98,23 @@ def test_heuristic_expert_solves_mountain_car():
     assert terminated and info["is_success"]
 
 
+def test_random_policy_is_the_chance_level_and_records_no_seed_data(datasets_path):
+    from sb3_raif.experts import random_expert
+    from sb3_raif.experts.collect import collect_dataset
+    from sb3_raif.experts.train import evaluate_expert
+
+    state = np.zeros(2, np.float32)
+    first, again = random_expert(MC, seed=1), random_expert(MC, seed=1)
+    draws = np.stack([first(state) for _ in range(50)])
+    np.testing.assert_array_equal(draws, np.stack([again(state) for _ in range(50)]))  # seeded
+    assert draws.shape == (50, 1) and np.all(np.abs(draws) <= 1.0) and draws.std() > 0.3
+    chance = evaluate_expert("random", MC, n_episodes=10)
+    assert chance["success_rate"] < 0.5 and chance["mean_length"] > 90  # the heuristic needs ~53 steps
+    with pytest.raises(ValueError, match="chance level, not an expert"):
+        collect_dataset(MC, "random", 10, "sb3_raif/random-v0")
+    assert not datasets_path.exists() or not any(datasets_path.rglob("*.hdf5"))
+
+
 def test_scripted_expert_for_metaworld():
     expert = load_expert("scripted", "sb3_raif/MetaWorld-button-press-v0")
     env = gym.make("sb3_raif/MetaWorld-button-press-State-v0")

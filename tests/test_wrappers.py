@@ -12,6 +12,7 @@ from sb3_raif.envs.rendering import FreeCamera
 from sb3_raif.envs.wrappers import (
     ActionRepeat,
     CheckedAction,
+    EpisodeSuccess,
     MultiCameraObservation,
     SparseReward,
     SuccessInfo,
@@ -70,6 +71,35 @@ def test_sparse_reward_counts_success_steps(success_at, repeat):
         steps += 1
         assert info["is_success"] == (base.t in success_at)
     assert total == -(8 - len(success_at))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    success_at=st.sets(st.integers(1, 12)),
+    repeat=st.integers(1, 3),
+    episodes=st.integers(1, 3),
+)
+def test_episode_success_is_any_agent_step_success_and_resets(success_at, repeat, episodes):
+    # Meta-World's case: the episode continues after success, so the last step need not succeed.
+    base = CountingEnv(end=12)
+    env = SuccessInfo(base, lambda e, obs, info: int(obs[0]) in success_at)
+    env = EpisodeSuccess(ActionRepeat(env, repeat))
+    for _ in range(episodes):
+        _, info = env.reset()
+        assert info["episode_success"] is False
+        seen, done = [], False
+        while not done:
+            _, _, done, _, info = env.step(np.zeros(2, np.float32))
+            seen.append(base.t in success_at)  # what the agent sees: the last inner step's flag
+            assert info["episode_success"] == any(seen)
+            assert info["is_success"] == seen[-1]
+
+
+def test_episode_success_needs_success_info():
+    env = EpisodeSuccess(CountingEnv())
+    env.reset()
+    with pytest.raises(KeyError, match="SuccessInfo"):
+        env.step(np.zeros(2, np.float32))
 
 
 def test_success_info_terminates_on_success_when_asked():

@@ -15,7 +15,7 @@ from gymnasium import spaces
 
 from sb3_raif.envs.registration import FETCH_TASKS
 from sb3_raif.envs.rendering import FreeCamera
-from sb3_raif.envs.wrappers import CheckedAction, MultiCameraObservation, SuccessInfo
+from sb3_raif.envs.wrappers import CheckedAction, EpisodeSuccess, MultiCameraObservation, SuccessInfo
 
 _LOOKAT = (1.3, 0.75, 0.5)
 DEFAULT_CAMERAS = {
@@ -109,4 +109,4 @@ def make_fetch(
             before_render=_show_goal,
             render_mode=render_mode,
         )
-    return CheckedAction(env)
+    return CheckedAction(EpisodeSuccess(env))

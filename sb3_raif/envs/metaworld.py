@@ -22,6 +22,7 @@ from sb3_raif.envs.suites import SUITES
 from sb3_raif.envs.wrappers import (
     ActionRepeat,
     CheckedAction,
+    EpisodeSuccess,
     MultiCameraObservation,
     SparseReward,
     SuccessInfo,
@@ -148,7 +149,7 @@ def make_metaworld(
         env = MultiCameraObservation(
             env, cameras or DEFAULT_CAMERAS, image_size=image_size, render_mode=render_mode
         )
-    return CheckedAction(env)
+    return CheckedAction(EpisodeSuccess(env))
 
 
 def scripted_policy(task: str):

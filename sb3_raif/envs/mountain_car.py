@@ -17,7 +17,14 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.classic_control.continuous_mountain_car import Continuous_MountainCarEnv
 
-from sb3_raif.envs.wrappers import ActionRepeat, CheckedAction, SparseReward, SuccessInfo, check_image_size
+from sb3_raif.envs.wrappers import (
+    ActionRepeat,
+    CheckedAction,
+    EpisodeSuccess,
+    SparseReward,
+    SuccessInfo,
+    check_image_size,
+)
 
 MIN_POSITION = -1.2
 MAX_POSITION = 0.6
@@ -168,7 +175,7 @@ def make_mountain_car(
         env = _StateRender(env, image_size, render_mode)
     else:
         env = MountainCarPixels(env, image_size=image_size, render_mode=render_mode)
-    return CheckedAction(env)
+    return CheckedAction(EpisodeSuccess(env))
 
 
 class _StateRender(gym.Wrapper):

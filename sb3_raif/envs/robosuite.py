@@ -16,7 +16,13 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_raif.envs.registration import ROBOSUITE_TASKS
-from sb3_raif.envs.wrappers import CheckedAction, MultiCameraObservation, SparseReward, SuccessInfo
+from sb3_raif.envs.wrappers import (
+    CheckedAction,
+    EpisodeSuccess,
+    MultiCameraObservation,
+    SparseReward,
+    SuccessInfo,
+)
 
 #: robosuite's own camera names; the model defines them for every manipulation task.
 DEFAULT_CAMERAS = {name: name for name in ("birdview", "agentview", "sideview", "frontview")}
@@ -144,4 +150,4 @@ def make_robosuite(
             # robosuite keeps collision meshes in geom group 0; its own renderer hides them too.
             hidden_geom_groups=(0,),
         )
-    return CheckedAction(env)
+    return CheckedAction(EpisodeSuccess(env))

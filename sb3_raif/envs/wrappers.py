@@ -6,6 +6,7 @@ They compose from the inside out, each doing one thing::
     env = SparseReward(env, 0.0, -1.0)         # reward from the success predicate, per env step
     env = ActionRepeat(env, 3)                 # sums rewards, stops at termination
     env = MultiCameraObservation(env, cams)    # Dict of uint8 camera images, rendered once per agent step
+    env = EpisodeSuccess(env)                  # info["episode_success"]: any success step so far
     env = CheckedAction(env)                   # clear errors for NaN or wrongly shaped actions
 
 Rendering sits outside the action repeat so that a 3x repeat renders once, not three times.
@@ -202,6 +203,43 @@ class MultiCameraObservation(gym.ObservationWrapper):
             self._renderer.close()
             self._renderer = None
         super().close()
+
+
+class EpisodeSuccess(gym.Wrapper):
+    """Adds ``info["episode_success"]``: whether any agent step of the episode so far had ``is_success``.
+
+    An episode of a task that continues after success (Meta-World, robosuite) counts as solved when
+    it reached the goal once, as the authors' success rate counts it and as M+ takes episodes with at
+    least one success step; ``is_success`` of the last step alone would miss an agent that reaches the
+    goal and moves on. SB3's ``Monitor(info_keywords=("episode_success",))`` records it per episode.
+    Place it outside :class:`ActionRepeat`, so that it sees the steps the agent sees. The reset
+    observation does not count (no step has been taken).
+    """
+
+    KEY = "episode_success"
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        self._solved = False
+
+    def _mark(self, info: dict) -> None:
+        if "is_success" not in info:
+            raise KeyError(
+                "EpisodeSuccess needs info['is_success'] from the wrapped env; wrap it in SuccessInfo first"
+            )
+        self._solved = self._solved or bool(info["is_success"])
+        info[self.KEY] = self._solved
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self._solved = False  # a start state is no success step: the agent has not acted yet
+        info[self.KEY] = False
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._mark(info)
+        return obs, reward, terminated, truncated, info
 
 
 class CheckedAction(gym.Wrapper):

@@ -9,6 +9,9 @@ An *expert* acts on the low-dimensional state: the observation of a ``...-State-
 * ``"scripted"``: Meta-World's own scripted policy for the task;
 * ``"heuristic"``: an energy-pumping controller for mountain car (push along the velocity).
 
+``"random"`` (:func:`random_expert`, uniform actions) is the chance level of any env for
+``evaluate``; it is no expert and records no seed data.
+
 :func:`load_expert` turns any of them into a callable ``state -> action``; collection
 (:mod:`sb3_raif.experts.collect`) runs it on ``info["state"]`` while recording the pixel env into a
 Minari dataset, which :func:`sb3_raif.common.datasets.load_episodes` reads back.
@@ -25,6 +28,7 @@ from sb3_raif.experts.experts import (
     EXPERTS_ENV_VAR,
     INFO_FILE,
     MODEL_FILE,
+    RANDOM_EXPERT,
     VECNORMALIZE_FILE,
     Expert,
     env_dir_name,
@@ -33,6 +37,7 @@ from sb3_raif.experts.experts import (
     load_expert,
     metaworld_task,
     mountain_car_heuristic,
+    random_expert,
     read_expert_info,
     state_env_id,
 )
@@ -42,6 +47,7 @@ __all__ = [
     "EXPERTS_ENV_VAR",
     "INFO_FILE",
     "MODEL_FILE",
+    "RANDOM_EXPERT",
     "VECNORMALIZE_FILE",
     "Expert",
     "collect_dataset",
@@ -52,6 +58,7 @@ __all__ = [
     "load_expert",
     "metaworld_task",
     "mountain_car_heuristic",
+    "random_expert",
     "read_expert_info",
     "state_env_id",
 ]

@@ -8,6 +8,7 @@ Examples::
         --dataset-id sb3_raif/mountain-car-expert-v0
     python -m sb3_raif.experts seed --env sb3_raif/MetaWorld-reach-v0   # the suite's expert + its data
     python -m sb3_raif.experts evaluate --env sb3_raif/PixelMountainCar-State-v0 --expert heuristic
+    python -m sb3_raif.experts evaluate --env sb3_raif/MetaWorld-reach-v0 --expert random   # chance level
     python -m sb3_raif.experts list
 """
 
@@ -104,7 +105,11 @@ def _parser() -> argparse.ArgumentParser:
 
     evaluate = sub.add_parser("evaluate", help="evaluate an expert on the state twin")
     evaluate.add_argument("--env", required=True)
-    evaluate.add_argument("--expert", required=True)
+    evaluate.add_argument(
+        "--expert",
+        required=True,
+        help="expert path, algorithm name, scripted, heuristic or random (the chance level)",
+    )
     evaluate.add_argument("--episodes", type=int, default=50)
     evaluate.add_argument("--seed", type=int, default=10_000)
 

@@ -37,7 +37,7 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_raif.envs.suites import suite_of
-from sb3_raif.experts.experts import Expert, load_expert
+from sb3_raif.experts.experts import RANDOM_EXPERT, Expert, load_expert
 
 __all__ = ["collect_dataset", "normalize_dataset_id"]
 
@@ -170,6 +170,14 @@ def collect_dataset(
     if not 0.0 <= epsilon <= 1.0:
         raise ValueError(f"epsilon must be in [0, 1], got {epsilon}")
     dataset_id = normalize_dataset_id(dataset_id)
+    # The expert first: a missing one must not cost the dataset that overwrite would delete.
+    if not isinstance(expert, Expert):
+        expert = load_expert(expert, env_id)
+    if expert.name == RANDOM_EXPERT:
+        raise ValueError(
+            "the random policy is a chance level, not an expert: its steps would be flagged is_expert and "
+            "treated as preferred by the self-revision; record an expert with epsilon (--epsilon) instead"
+        )
     if os.path.exists(get_dataset_path(dataset_id)):
         if not overwrite:
             raise ValueError(
@@ -177,8 +185,6 @@ def collect_dataset(
                 f"pass overwrite=True (--overwrite) or choose another id or version"
             )
         minari.delete_dataset(dataset_id)
-    if not isinstance(expert, Expert):
-        expert = load_expert(expert, env_id)
 
     env = gym.make(env_id, **(env_kwargs or {}))
     env.action_space.seed(seed)

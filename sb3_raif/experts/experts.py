@@ -21,6 +21,7 @@ __all__ = [
     "EXPERTS_ENV_VAR",
     "INFO_FILE",
     "MODEL_FILE",
+    "RANDOM_EXPERT",
     "VECNORMALIZE_FILE",
     "Expert",
     "env_dir_name",
@@ -29,6 +30,7 @@ __all__ = [
     "load_expert",
     "metaworld_task",
     "mountain_car_heuristic",
+    "random_expert",
     "read_expert_info",
     "state_env_id",
 ]
@@ -39,6 +41,8 @@ VECNORMALIZE_FILE = "vecnormalize.pkl"
 INFO_FILE = "expert.json"
 #: Experts that need no training: which suites they serve.
 BUILTIN_EXPERTS = {"scripted": "metaworld", "heuristic": "mountain_car"}
+#: The uniformly random policy of any env: the chance level (``evaluate --expert random``), no expert.
+RANDOM_EXPERT = "random"
 
 
 # -- names and places ------------------------------------------------------------------------------
@@ -207,6 +211,25 @@ def _is_algo_name(name: str) -> bool:
     return True
 
 
+def random_expert(env_id: str, seed: int = 0) -> Expert:
+    """Uniformly random actions in the action space of ``env_id``'s state twin, whatever the state.
+
+    The chance level of a task (what ``python -m sb3_raif.experts evaluate --expert random`` measures),
+    against which a trained agent's success rate is read; it is no expert, so seed data is never
+    recorded with it (:func:`~sb3_raif.experts.collect_dataset` has ``epsilon`` for random actions).
+
+    :param env_id: a pixel id or its state twin
+    :param seed: seed of the action draws
+    """
+    env = gym.make(state_env_id(env_id))
+    space = env.action_space
+    env.close()
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(f"the random expert needs a Box action space, {env_id!r} has {space}")
+    space.seed(seed)
+    return Expert(lambda _state: space.sample(), space, RANDOM_EXPERT)
+
+
 def _builtin_expert(kind: str, env_id: str) -> Expert:
     suite = suite_of(env_id)
     if suite is None or BUILTIN_EXPERTS[kind] != suite.key:
@@ -287,7 +310,8 @@ def _load_model_expert(path: Path, env_id: str) -> Expert:
 def load_expert(path_or_name: str | os.PathLike, env_id: str) -> Expert:
     """Load an expert for ``env_id`` (a pixel id or its state twin) as a callable ``state -> action``.
 
-    :param path_or_name: ``"scripted"`` (Meta-World), ``"heuristic"`` (mountain car), a path to an expert
+    :param path_or_name: ``"scripted"`` (Meta-World), ``"heuristic"`` (mountain car), ``"random"`` (any
+        env: :func:`random_expert`, the chance level), a path to an expert
         directory or to a model ``.zip``, or an algorithm name (``"ppo"``, ``"sac"``, ...) looked up in
         :func:`expert_dir` (``$SB3_RAIF_EXPERTS/<env>/<algo>/``)
     :param env_id: the env the expert will act in; its ``info["state"]`` is what the expert sees
@@ -298,6 +322,8 @@ def load_expert(path_or_name: str | os.PathLike, env_id: str) -> Expert:
     name = str(path_or_name)
     if name in BUILTIN_EXPERTS:
         return _builtin_expert(name, env_id)
+    if name == RANDOM_EXPERT:
+        return random_expert(env_id)
     path = Path(name)
     if os.sep not in name and not name.endswith(".zip"):
         if _is_algo_name(name.lower()):  # the expert in the experts root
@@ -311,7 +337,7 @@ def load_expert(path_or_name: str | os.PathLike, env_id: str) -> Expert:
             )
         if not path.exists():
             raise ValueError(
-                f"unknown expert {name!r}: use 'scripted', 'heuristic', an algorithm name or a path"
+                f"unknown expert {name!r}: use 'scripted', 'heuristic', 'random', an algorithm name or a path"
             )
     if path.exists():
         return _load_model_expert(path, env_id)

@@ -1,8 +1,9 @@
 """Reading rl-zoo3 log folders: the runs, their settings and their training episodes.
 
 rl-zoo3's layout is ``<log folder>/<algo>/<env name>_<n>/`` with SB3 Monitor CSVs
-(``<rank>.monitor.csv``: ``r``, ``l``, ``t`` and, with ``info_keywords=("is_success",)``, ``is_success``
-of each episode) and ``<env name>/args.yml``, ``config.yml`` (what the run was started with).
+(``<rank>.monitor.csv``: ``r``, ``l``, ``t`` and the ``info_keywords``: ``is_success`` of each
+episode's last step, ``episode_success`` when any step succeeded) and ``<env name>/args.yml``,
+``config.yml`` (what the run was started with).
 """
 
 from __future__ import annotations
@@ -91,12 +92,18 @@ def _read_monitor(path: Path) -> tuple[dict, list[dict]]:
         return header, list(csv.DictReader(handle))
 
 
+def _flag(value: str | None) -> bool:
+    return str(value).strip().lower() in ("true", "1", "1.0")
+
+
 def read_monitor_episodes(folder: str | Path) -> dict[str, np.ndarray]:
     """The run's episodes in the order they ended, as the columns ``return``, ``length``,
     ``success``, ``env_steps`` (cumulative agent steps over all envs at each episode end) and ``time``.
 
-    A resumed run appended to its CSVs with a new clock; times are made monotonic per file before
-    the files (one per env) are merged.
+    An episode succeeds when any of its steps did (the ``episode_success`` column; CSVs without it,
+    of runs made before it was recorded, give the last step's ``is_success``, the same for tasks that
+    end on success). A resumed run appended to its CSVs with a new clock; times are made monotonic
+    per file before the files (one per env) are merged.
     """
     rows: list[tuple[float, float, int, bool]] = []
     for path in sorted(Path(folder).glob("*monitor.csv")):
@@ -108,7 +115,7 @@ def read_monitor_episodes(folder: str | Path) -> dict[str, np.ndarray]:
                 offset += last - t
                 t = last
             last = t
-            success = str(record.get("is_success", "False")).strip().lower() in ("true", "1", "1.0")
+            success = _flag(record.get("episode_success") or record.get("is_success"))
             rows.append((t, float(record["r"]), int(record["l"]), success))
     rows.sort(key=lambda row: row[0])
     times = np.array([r[0] for r in rows], dtype=np.float64)

@@ -42,6 +42,21 @@ def run_dir(log_folder: str | Path, algo: str, env_id: str, seed: int) -> Path:
     return Path(log_folder) / algo / f"{EnvironmentName(env_id)}_{seed}"
 
 
+def _monitor_keywords(folder: Path, env_id: str, resuming: bool) -> tuple[str, ...]:
+    """The ``info`` keys Monitor records per episode: ``is_success``, and ``episode_success`` (any
+    success step, :class:`~sb3_raif.envs.wrappers.EpisodeSuccess`) on the sb3_raif envs. A resumed run
+    appends rows without a header, so it keeps the columns its CSVs were started with."""
+    from sb3_raif.envs.suites import suite_of
+
+    if resuming:
+        for path in sorted(folder.glob("*monitor.csv")):
+            with open(path) as handle:
+                handle.readline()  # the JSON header
+                columns = handle.readline().strip().split(",")
+            return tuple(key for key in ("is_success", "episode_success") if key in columns)
+    return ("is_success", "episode_success") if suite_of(env_id) is not None else ("is_success",)
+
+
 def _namespace(
     algo: str, env_id: str, steps: int, seed: int, conf: str, hyperparams: dict
 ) -> argparse.Namespace:
@@ -96,7 +111,10 @@ def run(
     overrides = dict(hyperparams or {})
     checkpoint = latest_checkpoint(folder, CHECKPOINT_PREFIX, need_replay_buffer=False)
     # A resumed run appends to its Monitor CSV instead of starting a new one.
-    overrides["monitor_kwargs"] = dict(info_keywords=("is_success",), override_existing=checkpoint is None)
+    overrides["monitor_kwargs"] = dict(
+        info_keywords=_monitor_keywords(folder, env_id, resuming=checkpoint is not None),
+        override_existing=checkpoint is None,
+    )
     manager = ExperimentManager(
         _namespace(algo, env_id, steps, seed, conf, overrides),
         algo,

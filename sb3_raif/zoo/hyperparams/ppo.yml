@@ -38,7 +38,7 @@ sb3_raif/PixelMountainCar-State-v0:
   ent_coef: 0.0
   clip_range: 0.2
   policy_kwargs: "dict(log_std_init=0.5)"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 
 # Meta-World v3 state twins: 39-dim state, shaped reward summed over the action repeat of 3,
 # 160 agent steps. Goals vary per episode. About 700 steps/s here: 300k steps take about 7.5 min.
@@ -59,7 +59,7 @@ sb3_raif/MetaWorld-button-press-State-v0: &metaworld
   clip_range: 0.2
   max_grad_norm: 0.5
   policy_kwargs: "dict(log_std_init=-0.5, net_arch=dict(pi=[256, 256], vf=[256, 256]))"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-drawer-close-State-v0:
   <<: *metaworld
   n_timesteps: !!float 1e5
@@ -91,7 +91,7 @@ sb3_raif/Robosuite-Door-State-v0: &robosuite_state
   n_epochs: 10
   clip_range: 0.2
   policy_kwargs: "dict(net_arch=dict(pi=[256, 256], vf=[256, 256]))"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/Robosuite-Lift-State-v0: *robosuite_state
 sb3_raif/Fetch-Reach-State-v0: &fetch_state
   <<: *robosuite_state
@@ -116,7 +116,7 @@ sb3_raif/PixelMountainCar-v0:
   ent_coef: 0.01
   vf_coef: 0.5
   policy_kwargs: "dict(log_std_init=0.5)"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-button-press-v0: &metaworld_pixels
   n_envs: 4
   n_timesteps: !!float 3e6
@@ -129,7 +129,7 @@ sb3_raif/MetaWorld-button-press-v0: &metaworld_pixels
   learning_rate: !!float 2.5e-4
   clip_range: 0.1
   ent_coef: 0.01
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-drawer-close-v0: *metaworld_pixels
 sb3_raif/MetaWorld-window-open-v0: *metaworld_pixels
 sb3_raif/MetaWorld-handle-pull-v0: *metaworld_pixels

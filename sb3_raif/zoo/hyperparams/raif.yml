@@ -15,7 +15,7 @@ sb3_raif/PixelMountainCar-v0: &mountain_car
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
   expert_data: 'sb3_raif/mountain-car-expert-v0'
 
 # Meta-World (3 cameras): 6 x 20 batches, H 4, the medium networks (authors' metaworld block).
@@ -31,7 +31,7 @@ sb3_raif/MetaWorld-button-press-v0: &metaworld
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
   expert_data: 'sb3_raif/metaworld-button-press-expert-v0'
 sb3_raif/MetaWorld-drawer-close-v0:
   <<: *metaworld
@@ -81,7 +81,7 @@ sb3_raif/Robosuite-Door-v0: &robosuite
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
   expert_data: 'sb3_raif/robosuite-door-expert-v0'
 sb3_raif/Robosuite-Lift-v0:
   <<: *robosuite
@@ -98,5 +98,5 @@ sb3_raif/Fetch-Reach-v0: &fetch
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/Fetch-Push-v0: *fetch

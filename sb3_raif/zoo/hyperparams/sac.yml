@@ -25,7 +25,7 @@ sb3_raif/PixelMountainCar-State-v0:
   learning_starts: 0
   use_sde: True
   policy_kwargs: "dict(log_std_init=-3.67, net_arch=[64, 64], use_expln=True)"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 
 # robosuite (Panda, OSC_POSE, 500 agent steps at 20 Hz) with robosuite's shaped reward, as in the
 # paper's SAC experts. One env; robosuite's state env steps at about 180 steps/s on this CPU and
@@ -42,7 +42,7 @@ sb3_raif/Robosuite-Door-State-v0: &robosuite
   train_freq: 1
   gradient_steps: 1
   policy_kwargs: "dict(net_arch=[256, 256])"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/Robosuite-Lift-State-v0: *robosuite
 
 # Meta-World state twins.
@@ -56,7 +56,7 @@ sb3_raif/MetaWorld-button-press-State-v0: &metaworld
   tau: 0.005
   learning_starts: 5000
   policy_kwargs: "dict(net_arch=[256, 256])"
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-drawer-close-State-v0: *metaworld
 sb3_raif/MetaWorld-window-open-State-v0: *metaworld
 sb3_raif/MetaWorld-handle-pull-State-v0: *metaworld
@@ -92,7 +92,7 @@ sb3_raif/PixelMountainCar-v0:
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-button-press-v0: &metaworld_pixels
   n_timesteps: !!float 3e6
   policy: 'MultiInputPolicy'
@@ -105,7 +105,7 @@ sb3_raif/MetaWorld-button-press-v0: &metaworld_pixels
   train_freq: 1
   gradient_steps: 1
   ent_coef: 'auto'
-  monitor_kwargs: "dict(info_keywords=('is_success',))"
+  monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
 sb3_raif/MetaWorld-drawer-close-v0: *metaworld_pixels
 sb3_raif/MetaWorld-window-open-v0: *metaworld_pixels
 sb3_raif/MetaWorld-handle-pull-v0: *metaworld_pixels
