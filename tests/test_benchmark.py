@@ -9,7 +9,7 @@ import sb3_raif  # noqa: F401
 from sb3_raif.benchmark import main as benchmark_main
 from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
-from sb3_raif.zoo.report import first_step_reaching, write_report
+from sb3_raif.zoo.report import first_step_reaching, format_table2, load_paper_table, write_report
 from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
@@ -174,6 +174,22 @@ def test_an_episode_that_succeeded_once_counts_as_a_success(tmp_path):
     assert _monitor_keywords(tmp_path, ENV_ID, resuming=True) == ("is_success", "episode_success")
     assert _monitor_keywords(old, ENV_ID, resuming=False) == ("is_success", "episode_success")
     assert _monitor_keywords(old, "Pendulum-v1", resuming=False) == ("is_success",)  # no EpisodeSuccess there
+
+
+def test_state_twin_rows_are_the_upper_bound_not_the_best_cell():
+    def row(acr, rs, sr):
+        return {"acr_mean": acr, "acr_std": 0.0, "rs_mean": rs, "rs_std": 0.0, "sr_mean": sr, "sr_std": 0.0,
+                "env_steps": 20_000, "seeds": 1, "first_step_sr_0.9": None, "sr_0.9_seeds": 0}  # fmt: skip
+
+    # the state twin's shaped reward (+100 at the flag) would beat every sparse pixel return
+    summary = {ENV_ID: {"raif": row(-76.5, 0.18, 0.99), "dreamer": row(-200.0, 1.0, 0.0),
+                        "ppo-state": row(92.8, 0.01, 1.0)}}  # fmt: skip
+    lines = format_table2(summary, load_paper_table()).splitlines()
+    raif = next(line for line in lines if line.startswith("| R-AIF |"))
+    state = next(line for line in lines if line.startswith("| PPO (state) |"))
+    assert "**-76.5 ± 0.0**" in raif and "**0.18 ± 0.00**" in raif and "**0.99 ± 0.00**" in raif
+    assert "(92.8 ± 0.0)" in state and "(0.01 ± 0.00)" in state and "**" not in state
+    assert any("not comparable with the pixel rows" in line for line in lines)
 
 
 def test_first_step_reaching_needs_a_full_window():

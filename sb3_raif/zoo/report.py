@@ -57,6 +57,10 @@ def _agent(run: ZooRun) -> str:
     return f"{run.algo}-state" if run.env_id.endswith("-State-v0") else run.algo
 
 
+def _is_state(agent: str) -> bool:
+    return agent.endswith("-state")
+
+
 def _display(agent: str) -> str:
     algo, _, state = agent.partition("-")
     name = DISPLAY.get(algo, algo)
@@ -165,19 +169,25 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
             "| agent | ACR | R-S | SR | env steps | seeds | first step SR >= 0.9 | minutes per seed |",
             "|---|---|---|---|---|---|---|---|",
         ]
+        # State-twin runs are the upper bound (privileged state, the twin's shaped reward): not
+        # candidates for the best cell, and their ACR / R-S are of another reward than the pixel rows'.
+        pixel_rows = {agent: r for agent, r in rows.items() if not _is_state(agent)}
         best = {
-            "acr": _best(rows, "acr", False),
-            "rs": _best(rows, "rs", True),
-            "sr": _best(rows, "sr", False),
+            "acr": _best(pixel_rows, "acr", False),
+            "rs": _best(pixel_rows, "rs", True),
+            "sr": _best(pixel_rows, "sr", False),
         }
         for agent, r in rows.items():
             first = r["first_step_sr_0.9"]
             reached = (
                 f"{first:,.0f} ({r['sr_0.9_seeds']}/{r['seeds']} seeds)" if first is not None else "never"
             )
-            acr = _cell(r["acr_mean"], r["acr_std"], 1, r["acr_mean"] == best["acr"])
-            rs = _cell(r["rs_mean"], r["rs_std"], 2, r["rs_mean"] == best["rs"])
-            sr = _cell(r["sr_mean"], r["sr_std"], 2, r["sr_mean"] == best["sr"])
+            pixels = not _is_state(agent)
+            acr = _cell(r["acr_mean"], r["acr_std"], 1, pixels and r["acr_mean"] == best["acr"])
+            rs = _cell(r["rs_mean"], r["rs_std"], 2, pixels and r["rs_mean"] == best["rs"])
+            sr = _cell(r["sr_mean"], r["sr_std"], 2, pixels and r["sr_mean"] == best["sr"])
+            if not pixels:
+                acr, rs = f"({acr})", f"({rs})"
             minutes = "" if r.get("wall_time_s") is None else f"{r['wall_time_s'] / 60:.0f}"
             lines.append(
                 f"| {_display(agent)} | {acr} | {rs} | {sr} | {r['env_steps']:,} | {r['seeds']} | {reached} "
@@ -197,6 +207,12 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
         "Best of our rows in bold; R-S: lower is better. Minutes: training wall time of a seed (the "
         "benchmark's done.json; resumes added up). Paper rows: Table 2 of the R-AIF paper."
     )
+    if any(_is_state(agent) for rows in summary.values() for agent in rows):
+        lines.append(
+            "\n(state) rows: trained on the state twin, the upper bound; their ACR and R-S, in "
+            "parentheses, are of the twin's shaped reward and not comparable with the pixel rows' "
+            "(their SR is)."
+        )
     return "\n".join(lines)
 
 
