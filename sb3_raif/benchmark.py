@@ -22,7 +22,6 @@ import argparse
 import os
 import shlex
 import sys
-import time
 from typing import Any
 
 __all__ = ["main", "run_benchmark"]
@@ -122,18 +121,14 @@ def run_benchmark(
         remote = ray.remote(_run_remote).options(
             num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=1, retry_exceptions=True
         )
-        futures = {remote.remote(spec): (spec, time.time()) for spec in pending_specs}
+        futures = {remote.remote(spec): spec for spec in pending_specs}
         while futures:
             ready, _ = ray.wait(list(futures), num_returns=1)
-            spec, begin = futures.pop(ready[0])
+            spec = futures.pop(ready[0])
             try:
                 done = ray.get(ready[0])
                 results.append({**_key(spec), "status": "done", **done})
-                extra = f", resumed at {done['resumed_from']}" if done.get("resumed_from") else ""
-                log(
-                    f"[{len(results)}/{len(specs)}] done {_name(spec)}: {done['num_timesteps']} steps in "
-                    f"{time.time() - begin:.0f} s{extra}"
-                )
+                log(f"[{len(results)}/{len(specs)}] done {_name(spec)}: {_done_line(done)}")
             except Exception as error:  # a run that failed twice: report it, the others go on
                 results.append(
                     {**_key(spec), "status": "failed", "error": f"{type(error).__name__}: {error}"}
@@ -143,6 +138,16 @@ def run_benchmark(
         if started:
             ray.shutdown()
     return results
+
+
+def _done_line(done: dict[str, Any]) -> str:
+    # The run's own training time (done.json), not the task's time since submission, which on a
+    # machine that runs one task at a time includes the wait for the runs before it.
+    line = f"{done['num_timesteps']} steps, {done['wall_time_s']:.0f} s of training"
+    if done.get("resumed_from"):
+        total = done.get("wall_time_total_s")
+        line += f" (resumed at {done['resumed_from']}" + (f"; {total:.0f} s in all)" if total else ")")
+    return line
 
 
 def _key(spec: dict[str, Any]) -> dict[str, Any]:

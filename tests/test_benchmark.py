@@ -39,6 +39,9 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
         ("dreamer", 0, "done"), ("dreamer", 1, "done"), ("raif", 0, "done"), ("raif", 1, "done"),
     ]  # fmt: skip
     assert len(lines) == 4 and all("done" in line for line in lines), "one line per finished run"
+    for result in results:  # each line gives the run's own training time, not its time in the queue
+        line = next(x for x in lines if f"{result['algo']} {ENV_ID} seed {result['seed']}:" in x)
+        assert f"250 steps, {result['wall_time_s']:.0f} s of training" in line
     for result in results:
         folder = run_dir(out, result["algo"], ENV_ID, result["seed"])
         assert (folder / "sb3_raif-PixelMountainCar-v0.zip").exists()
