@@ -57,6 +57,10 @@ def _agent(run: ZooRun) -> str:
     return f"{run.algo}-state" if run.env_id.endswith("-State-v0") else run.algo
 
 
+def _minutes(seconds: float) -> str:
+    return f"{seconds / 60:.0f}" if seconds >= 60 else f"{seconds / 60:.1f}"
+
+
 def _is_state(agent: str) -> bool:
     return agent.endswith("-state")
 
@@ -177,7 +181,8 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
             "rs": _best(pixel_rows, "rs", True),
             "sr": _best(pixel_rows, "sr", False),
         }
-        for agent, r in rows.items():
+        # the pixel agents first, the upper bound under them
+        for agent, r in sorted(rows.items(), key=lambda item: _is_state(item[0])):
             first = r["first_step_sr_0.9"]
             reached = (
                 f"{first:,.0f} ({r['sr_0.9_seeds']}/{r['seeds']} seeds)" if first is not None else "never"
@@ -188,7 +193,7 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
             sr = _cell(r["sr_mean"], r["sr_std"], 2, pixels and r["sr_mean"] == best["sr"])
             if not pixels:
                 acr, rs = f"({acr})", f"({rs})"
-            minutes = "" if r.get("wall_time_s") is None else f"{r['wall_time_s'] / 60:.0f}"
+            minutes = "" if r.get("wall_time_s") is None else _minutes(r["wall_time_s"])
             lines.append(
                 f"| {_display(agent)} | {acr} | {rs} | {sr} | {r['env_steps']:,} | {r['seeds']} | {reached} "
                 f"| {minutes} |"
@@ -260,21 +265,24 @@ def plot_env(
     expert: float | None = None,
     until_step: int | None = None,
 ) -> Path:
-    """Success rate and return against env steps for one env, a line per agent."""
+    """Success rate and return against env steps for one env, a line per agent (state-twin runs,
+    whose return is of the twin's shaped reward, in the success-rate panel only)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, (ax_sr, ax_ret) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=110)
-    by_label: OrderedDict[str, list[dict[str, np.ndarray]]] = OrderedDict()
+    by_agent: OrderedDict[str, list[dict[str, np.ndarray]]] = OrderedDict()
     for run in runs:
         episodes = _episodes(run, until_step)
         if len(episodes["return"]):
-            by_label.setdefault(_display(_agent(run)), []).append(episodes)
-    for label, seeds in by_label.items():
+            by_agent.setdefault(_agent(run), []).append(episodes)
+    for agent, seeds in sorted(by_agent.items(), key=lambda item: _is_state(item[0])):
+        label = _display(agent)
         _band(ax_sr, [(e["env_steps"], _moving(e["success"].astype(float), window)) for e in seeds], label)
-        _band(ax_ret, [(e["env_steps"], _moving(e["return"], window)) for e in seeds], label)
+        if not _is_state(agent):  # a state twin's return is of its shaped reward: another scale
+            _band(ax_ret, [(e["env_steps"], _moving(e["return"], window)) for e in seeds], label)
     if expert is not None:
         ax_ret.axhline(expert, color="tab:pink", linestyle="--", label="expert (seed data)")
     ax_sr.set_ylabel(f"success rate ({window}-episode moving average)")
