@@ -1,0 +1,31 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 64
+  - - clip_range
+    - 0.2
+  - - ent_coef
+    - 0.0
+  - - gae_lambda
+    - 0.95
+  - - gamma
+    - 0.999
+  - - learning_rate
+    - 0.0003
+  - - monitor_kwargs
+    - info_keywords: !!python/tuple
+      - is_success
+      override_existing: true
+  - - n_envs
+    - 4
+  - - n_epochs
+    - 10
+  - - n_steps
+    - 64
+  - - n_timesteps
+    - 30000.0
+  - - normalize
+    - true
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(log_std_init=0.5)

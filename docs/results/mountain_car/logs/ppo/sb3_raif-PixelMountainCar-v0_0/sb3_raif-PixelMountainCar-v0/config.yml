@@ -1,0 +1,31 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - clip_range
+    - 0.1
+  - - ent_coef
+    - 0.01
+  - - gae_lambda
+    - 0.95
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.00025
+  - - monitor_kwargs
+    - info_keywords: !!python/tuple
+      - is_success
+      override_existing: true
+  - - n_envs
+    - 4
+  - - n_epochs
+    - 4
+  - - n_steps
+    - 128
+  - - n_timesteps
+    - 1000000.0
+  - - policy
+    - CnnPolicy
+  - - policy_kwargs
+    - dict(log_std_init=0.5)
+  - - vf_coef
+    - 0.5
