@@ -185,15 +185,17 @@ def test_state_twin_rows_are_the_upper_bound_not_the_best_cell():
                 "env_steps": 20_000, "seeds": 1, "first_step_sr_0.9": None, "sr_0.9_seeds": 0}  # fmt: skip
 
     # the state twin's shaped reward (+100 at the flag) would beat every sparse pixel return
+    # and agents that (nearly) never succeed have the lowest R-S (0: their returns never change)
     summary = {ENV_ID: {"ppo-state": row(92.8, 0.01, 1.0), "raif": row(-76.5, 0.18, 0.99),
-                        "dreamer": row(-200.0, 1.0, 0.0)}}  # fmt: skip
+                        "dreamer": row(-200.0, 0.0, 0.0), "ppo": row(-199.6, 0.05, 0.01)}}  # fmt: skip
     summary[ENV_ID]["ppo-state"]["wall_time_s"] = 40.0
     lines = format_table2(summary, load_paper_table()).splitlines()
     agents = [line.split(" | ")[0] for line in lines if line.startswith("| ") and "(paper)" not in line]
-    assert agents[1:] == ["| R-AIF", "| DreamerV3-style", "| PPO (state)"], "the upper bound under the agents"
+    assert agents[1:] == ["| R-AIF", "| DreamerV3-style", "| PPO", "| PPO (state)"], "the upper bound last"
     raif = next(line for line in lines if line.startswith("| R-AIF |"))
     state = next(line for line in lines if line.startswith("| PPO (state) |"))
     assert "**-76.5 ± 0.0**" in raif and "**0.18 ± 0.00**" in raif and "**0.99 ± 0.00**" in raif
+    assert all("**" not in line for line in lines if line.startswith(("| DreamerV3-style |", "| PPO |")))
     assert "(92.8 ± 0.0)" in state and "(0.01 ± 0.00)" in state and "**" not in state
     assert state.endswith("| 0.7 |"), "minutes of a run under a minute"
     assert any("not comparable with the pixel rows" in line for line in lines)

@@ -176,11 +176,12 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
         # State-twin runs are the upper bound (privileged state, the twin's shaped reward): not
         # candidates for the best cell, and their ACR / R-S are of another reward than the pixel rows'.
         pixel_rows = {agent: r for agent, r in rows.items() if not _is_state(agent)}
-        best = {
-            "acr": _best(pixel_rows, "acr", False),
-            "rs": _best(pixel_rows, "rs", True),
-            "sr": _best(pixel_rows, "sr", False),
-        }
+        # R-S is 0 for returns that never change, an agent that never succeeds included, so it is
+        # compared among the agents with the highest success rate (the paper's use: stability of
+        # the agents that solve the task).
+        best_sr = _best(pixel_rows, "sr", False)
+        top = {agent: r for agent, r in pixel_rows.items() if r["sr_mean"] == best_sr and best_sr > 0}
+        best = {"acr": _best(pixel_rows, "acr", False), "rs": _best(top, "rs", True), "sr": best_sr}
         # the pixel agents first, the upper bound under them
         for agent, r in sorted(rows.items(), key=lambda item: _is_state(item[0])):
             first = r["first_step_sr_0.9"]
@@ -209,7 +210,8 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
         lines.append("")
     lines.append(
         f"Over the last {window} training episodes of each seed; mean ± std over seeds (population std). "
-        "Best of our rows in bold; R-S: lower is better. Minutes: training wall time of a seed (the "
+        "Best of our rows in bold (R-S among the rows of the highest SR: returns that never change "
+        "have an R-S of 0); R-S: lower is better. Minutes: training wall time of a seed (the "
         "benchmark's done.json; resumes added up). Paper rows: Table 2 of the R-AIF paper."
     )
     if any(_is_state(agent) for rows in summary.values() for agent in rows):
