@@ -66,9 +66,9 @@ def _is_state(agent: str) -> bool:
 
 
 def _display(agent: str) -> str:
-    algo, _, state = agent.partition("-")
+    algo = agent.removesuffix("-state")
     name = DISPLAY.get(algo, algo)
-    return f"{name} (state)" if state else name
+    return f"{name} (state)" if _is_state(agent) else name
 
 
 def first_step_reaching(

@@ -47,14 +47,16 @@ def _monitor_keywords(folder: Path, env_id: str, resuming: bool) -> tuple[str, .
     success step, :class:`~sb3_raif.envs.wrappers.EpisodeSuccess`) on the sb3_raif envs. A resumed run
     appends rows without a header, so it keeps the columns its CSVs were started with."""
     from sb3_raif.envs.suites import suite_of
+    from sb3_raif.envs.wrappers import EpisodeSuccess
 
+    keys = ("is_success", EpisodeSuccess.KEY)
     if resuming:
         for path in sorted(folder.glob("*monitor.csv")):
             with open(path) as handle:
                 handle.readline()  # the JSON header
                 columns = handle.readline().strip().split(",")
-            return tuple(key for key in ("is_success", "episode_success") if key in columns)
-    return ("is_success", "episode_success") if suite_of(env_id) is not None else ("is_success",)
+            return tuple(key for key in keys if key in columns)
+    return keys if suite_of(env_id) is not None else keys[:1]
 
 
 def _namespace(
