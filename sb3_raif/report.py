@@ -1,10 +1,12 @@
 """The paper's table and learning curves (``python -m sb3_raif.report``).
 
-Given one rl-zoo3 log folder (``python -m sb3_raif.benchmark --out DIR`` or any rl-zoo3 ``-f``
-folder), it writes the paper-style report of :mod:`sb3_raif.zoo.report`: ``table.md`` in Table 2's
-layout beside the paper's numbers, ``summary.json`` and ``curves_<env>.png``::
+Given rl-zoo3 log folders (``python -m sb3_raif.benchmark --out DIR`` or any rl-zoo3 ``-f``
+folder: one, or several reported together, e.g. the full agent's and its ablations'), it writes the
+paper-style report of :mod:`sb3_raif.zoo.report`: ``table.md`` in Table 2's layout beside the
+paper's numbers, ``summary.json`` and ``curves_<env>.png``::
 
     python -m sb3_raif.report results/mc --out docs/results
+    python -m sb3_raif.report results/mc results/ablation_no_ig --until-step 10000 --out docs/ablations
 
 Otherwise it reads the CSVs that :class:`~sb3_raif.common.metrics_callback.EpisodeMetricsCallback`
 writes (columns ``episode, return, length, success, env_steps, env_index, wall_time``), one CSV per
@@ -318,7 +320,11 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__.split("\n")[0],
         epilog="python -m sb3_raif.report preferences MODEL ENV --out FILE.png: a model's Figure-3 strip",
     )
-    parser.add_argument("inputs", nargs="+", help="run directories or episode CSVs (NAME=PATH names a group)")
+    parser.add_argument(
+        "inputs",
+        nargs="+",
+        help="rl-zoo3 log folders, or run directories and episode CSVs (NAME=PATH names a group)",
+    )
     parser.add_argument(
         "--out", default="report", help="output folder for table.md, table.csv, learning_curves.png"
     )
@@ -330,19 +336,28 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--until-step", type=int, default=None,
-        help="rl-zoo3 folder: every run as it stood at this many env steps (an equal budget)",
+        help="rl-zoo3 folders: every run as it stood at this many env steps (an equal budget)",
     )  # fmt: skip
     parser.add_argument(
         "--include-unfinished", action="store_true",
-        help="rl-zoo3 folder: also report runs without their final model (a sweep in progress)",
+        help="rl-zoo3 folders: also report runs without their final model (a sweep in progress)",
     )  # fmt: skip
     args = parser.parse_args(argv)
-    if len(args.inputs) == 1 and _is_zoo_folder(Path(args.inputs[0])):
+    zoo = [_is_zoo_folder(Path(item)) for item in args.inputs]
+    if any(zoo) and not all(zoo):
+        others = ", ".join(item for item, is_zoo in zip(args.inputs, zoo, strict=True) if not is_zoo)
+        print(
+            f"error: give rl-zoo3 log folders or episode CSVs, not both: {others} is not an rl-zoo3 log "
+            "folder (<algo>/<env>_<n>/ folders with Monitor CSVs)",
+            file=sys.stderr,
+        )
+        return 2
+    if all(zoo):
         from sb3_raif.zoo.report import write_report
 
         try:
-            write_report(args.inputs[0], args.out, args.window, args.include_unfinished, args.until_step)
-        except FileNotFoundError as error:
+            write_report(args.inputs, args.out, args.window, args.include_unfinished, args.until_step)
+        except (FileNotFoundError, ValueError) as error:
             print(f"error: {error}", file=sys.stderr)
             return 2
         print((Path(args.out) / "table.md").read_text())

@@ -143,7 +143,7 @@ def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_d
     assert summary[ENV_ID]["raif"]["seeds"] == 1
     assert summary[ENV_ID]["raif"]["wall_time_s"] == pytest.approx(fresh["wall_time_s"])
     table = (seed_data / "report2" / "table.md").read_text()
-    assert f"Left out, not finished: raif {ENV_ID} seed 0." in table
+    assert f"Left out, not finished: R-AIF {ENV_ID} seed 0." in table
     done = run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG, checkpoint_freq=150)
     assert done["resumed_from"] == 150 and done["wall_time_total_s"] is None
     summary = write_report(out, seed_data / "report3")
@@ -213,3 +213,44 @@ def test_first_step_reaching_needs_a_full_window():
 def test_cli_refuses_an_unknown_algorithm(capsys):
     assert benchmark_main(["--algos", "nope", "--envs", ENV_ID, "--steps", "10", "--out", "x"]) == 2
     assert "no hyperparameter file for 'nope'" in capsys.readouterr().err
+
+
+def _zoo_run(root, algo, seed, config, rows, env_id=ENV_ID):
+    """An rl-zoo3 run folder as the benchmark leaves it: Monitor CSV, args.yml, config.yml, done.json."""
+    import yaml
+
+    folder = root / algo / f"{env_id.replace('/', '-')}_{seed + 1}"
+    (folder / "cfg").mkdir(parents=True)
+    (folder / "cfg" / "args.yml").write_text(yaml.dump({"env": env_id, "seed": seed}))
+    (folder / "cfg" / "config.yml").write_text(yaml.dump(config))
+    (folder / DONE_FILE).write_text("{}")
+    _monitor_csv(folder / "0.monitor.csv", ["r", "l", "t", "is_success", "episode_success"], rows)
+
+
+def test_ablations_are_agents_of_their_own_across_folders(tmp_path, capsys):
+    from sb3_raif.report import main as report_main
+
+    solved = [(-60.0, 60, float(t), True, True) for t in range(120)]
+    failed = [(-200.0, 200, float(t), False, False) for t in range(120)]
+    _zoo_run(tmp_path / "full", "raif", 0, {"preset": "tiny"}, solved)
+    _zoo_run(tmp_path / "full", "dreamer", 0, {"preset": "tiny"}, failed)
+    _zoo_run(tmp_path / "no_ig", "raif", 0, {"preset": "tiny", "use_ig": False}, failed)
+    _zoo_run(tmp_path / "no_two", "raif", 0, {"use_positive_buffer": False, "use_crspp": False}, failed)
+    assert find_runs(tmp_path / "no_two")[0].ablated == ("crspp", "positive_buffer")
+    folders = [tmp_path / "full", tmp_path / "no_ig", tmp_path / "no_two"]
+    summary = write_report(folders, tmp_path / "report")[ENV_ID]
+    assert list(summary) == ["dreamer", "raif", "raif-no-ig", "raif-no-crspp-no-positive_buffer"]
+    assert summary["raif"]["sr_mean"] == 1.0 and summary["raif-no-ig"]["sr_mean"] == 0.0
+    table = (tmp_path / "report" / "table.md").read_text()
+    assert "| R-AIF without IG | -200.0 ± 0.0 |" in table
+    assert "| R-AIF without CRSPP, positive buffer M+ |" in table
+    assert "| R-AIF | **-60.0 ± 0.0** |" in table
+
+    # the CLI: every folder together; a run given twice, or folders mixed with CSVs, is refused
+    assert report_main([*map(str, folders), "--out", str(tmp_path / "cli")]) == 0
+    assert "R-AIF without IG" in capsys.readouterr().out
+    assert report_main([str(folders[1]), str(folders[1]), "--out", str(tmp_path / "x")]) == 2
+    assert f"R-AIF without IG on {ENV_ID} seed 0 is in two folders" in capsys.readouterr().err
+    csv_file = next((tmp_path / "full").rglob("*.monitor.csv"))
+    assert report_main([str(tmp_path / "full"), str(csv_file), "--out", str(tmp_path / "y")]) == 2
+    assert "not both" in capsys.readouterr().err

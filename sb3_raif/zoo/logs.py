@@ -3,7 +3,8 @@
 rl-zoo3's layout is ``<log folder>/<algo>/<env name>_<n>/`` with SB3 Monitor CSVs
 (``<rank>.monitor.csv``: ``r``, ``l``, ``t`` and the ``info_keywords``: ``is_success`` of each
 episode's last step, ``episode_success`` when any step succeeded) and ``<env name>/args.yml``,
-``config.yml`` (what the run was started with).
+``config.yml`` (what the run was started with). A run whose ``config.yml`` turns a part off
+(``use_<part>: False``, an ablation) is told apart from the full agent by :attr:`ZooRun.ablated`.
 """
 
 from __future__ import annotations
@@ -26,12 +27,15 @@ class ZooRun:
     :param algo: the algorithm
     :param env_id: the gymnasium id (from ``args.yml``)
     :param seed: the run's seed (from ``args.yml``)
+    :param ablated: the parts the run turned off, sorted (``crspp`` for ``use_crspp: False`` in its
+        ``config.yml``); empty for the full agent
     """
 
     path: Path
     algo: str
     env_id: str
     seed: int
+    ablated: tuple[str, ...] = ()
 
     @property
     def finished(self) -> bool:
@@ -72,8 +76,27 @@ def _args_of(folder: Path) -> dict | None:
     return None
 
 
+def _ablated_of(folder: Path) -> tuple[str, ...]:
+    """The parts a run's ``config.yml`` (its hyperparameters, overrides included) turned off."""
+    import yaml
+
+    for config_file in folder.glob("*/config.yml"):
+        with open(config_file) as handle:
+            config = yaml.load(handle, Loader=yaml.UnsafeLoader)
+        if isinstance(config, dict):
+            return tuple(
+                sorted(
+                    key.removeprefix("use_")
+                    for key, value in config.items()
+                    if isinstance(key, str) and key.startswith("use_") and value is False
+                )
+            )
+    return ()
+
+
 def find_runs(log_folder: str | Path) -> list[ZooRun]:
-    """Every run folder with Monitor logs under an rl-zoo3 log folder, sorted by algo, env, seed."""
+    """Every run folder with Monitor logs under an rl-zoo3 log folder, sorted by algo, ablated
+    parts (the full agent first, then single ablations), env, seed."""
     runs = []
     for algo_dir in sorted(p for p in Path(log_folder).iterdir() if p.is_dir()):
         for folder in sorted(algo_dir.iterdir()):
@@ -82,8 +105,9 @@ def find_runs(log_folder: str | Path) -> list[ZooRun]:
             args = _args_of(folder)
             if args is None:
                 continue
-            runs.append(ZooRun(folder, algo_dir.name, str(args["env"]), int(args.get("seed") or 0)))
-    return sorted(runs, key=lambda r: (r.algo, r.env_id, r.seed))
+            seed = int(args.get("seed") or 0)
+            runs.append(ZooRun(folder, algo_dir.name, str(args["env"]), seed, _ablated_of(folder)))
+    return sorted(runs, key=lambda r: (r.algo, len(r.ablated), r.ablated, r.env_id, r.seed))
 
 
 def _read_monitor(path: Path) -> tuple[dict, list[dict]]:

@@ -1,7 +1,7 @@
 """The paper-style report of rl-zoo3 runs: Table 2, ``summary.json`` and learning curves.
 
-:func:`write_report` reads an rl-zoo3 log folder (``python -m sb3_raif.benchmark`` writes one; any
-rl-zoo3 ``-f`` folder works) and writes into ``out``:
+:func:`write_report` reads one or more rl-zoo3 log folders (``python -m sb3_raif.benchmark`` writes
+one; any rl-zoo3 ``-f`` folder works) and writes into ``out``:
 
 * ``table.md``: Table 2's layout, per env a row per agent: ACR, R-S and SR over the last ``window``
   (100) training episodes of each seed as mean +- std over seeds (population std), the best of each
@@ -17,7 +17,10 @@ rl-zoo3 ``-f`` folder works) and writes into ``out``:
   mean over seeds with a band of +- one std, the expert's level dashed where it is known.
 
 Runs on a state twin (``...-State-v0``: the experts' upper bound) are reported with their pixel env,
-as agent ``<algo>-state`` (shown as ``PPO (state)``).
+as agent ``<algo>-state`` (shown as ``PPO (state)``). Ablations (a run whose ``config.yml`` turns a
+part off, e.g. ``-params "raif.use_crspp:False"``) are agents of their own, ``raif-no-crspp`` (shown as
+``R-AIF without CRSPP``); their runs usually live in folders of their own, reported together with
+the full agent's by giving every folder.
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from __future__ import annotations
 import json
 import warnings
 from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -40,6 +43,14 @@ __all__ = ["DISPLAY", "first_step_reaching", "load_paper_table", "summarize_runs
 
 #: How an algorithm is named in the tables.
 DISPLAY = {"raif": "R-AIF", "dreamer": "DreamerV3-style", "ppo": "PPO", "sac": "SAC"}
+#: How a part an ablation turned off (``use_<part>: False``) is named in the tables.
+PARTS = {
+    "crspp": "CRSPP",
+    "ig": "IG",
+    "actor_refresh": "actor refresh",
+    "positive_buffer": "positive buffer M+",
+}
+_WITHOUT = "-no-"
 
 
 def load_paper_table() -> dict[str, Any]:
@@ -53,8 +64,10 @@ def _pixel_id(env_id: str) -> str:
 
 
 def _agent(run: ZooRun) -> str:
-    """The summary key of a run's agent: the algorithm, ``<algo>-state`` on a state twin."""
-    return f"{run.algo}-state" if run.env_id.endswith("-State-v0") else run.algo
+    """The summary key of a run's agent: the algorithm, ``-no-<part>`` per part an ablation turned
+    off, ``-state`` on a state twin."""
+    agent = run.algo + "".join(f"{_WITHOUT}{part}" for part in run.ablated)
+    return f"{agent}-state" if run.env_id.endswith("-State-v0") else agent
 
 
 def _minutes(seconds: float) -> str:
@@ -66,8 +79,10 @@ def _is_state(agent: str) -> bool:
 
 
 def _display(agent: str) -> str:
-    algo = agent.removesuffix("-state")
+    algo, *ablated = agent.removesuffix("-state").split(_WITHOUT)
     name = DISPLAY.get(algo, algo)
+    if ablated:
+        name += " without " + ", ".join(PARTS.get(part, part) for part in ablated)
     return f"{name} (state)" if _is_state(agent) else name
 
 
@@ -302,8 +317,25 @@ def plot_env(
     return path
 
 
+def _runs_of(log_folders: Sequence[str | Path]) -> list[ZooRun]:
+    """The runs of every folder; one run (agent, env, seed) found twice is an error."""
+    runs: list[ZooRun] = []
+    seen: dict[tuple[str, str, int], Path] = {}
+    for folder in log_folders:
+        for run in find_runs(folder):
+            key = (_agent(run), run.env_id, run.seed)
+            if key in seen:
+                raise ValueError(
+                    f"{_display(key[0])} on {run.env_id} seed {run.seed} is in two folders: {seen[key]} and "
+                    f"{run.path}; give each run once"
+                )
+            seen[key] = run.path
+            runs.append(run)
+    return sorted(runs, key=lambda r: (r.algo, len(r.ablated), r.ablated, r.env_id, r.seed))
+
+
 def write_report(
-    log_folder: str | Path,
+    log_folder: str | Path | Sequence[str | Path],
     out: str | Path,
     window: int = 100,
     include_unfinished: bool = False,
@@ -311,14 +343,18 @@ def write_report(
 ) -> dict[str, Any]:
     """Write ``table.md``, ``summary.json`` and one ``curves_<env>.png`` per env into ``out``.
 
+    :param log_folder: an rl-zoo3 log folder, or several (e.g. the full agent's and its ablations')
     :param until_step: report every run as it stood at this many env steps (its episodes that had
         ended by then), e.g. to compare runs of different budgets at an equal one
     :param include_unfinished: also report runs that have not reached their budget (no final
         model yet: a sweep in progress); by default they are left out and ``table.md`` names them
     :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
+    :raises ValueError: the same run (agent, env, seed) in two of the folders
     :return: the summary (as written to ``summary.json``)
     """
-    runs = find_runs(log_folder)
+    folders = [log_folder] if isinstance(log_folder, (str, Path)) else list(log_folder)
+    runs = _runs_of(folders)
+    log_folder = ", ".join(str(folder) for folder in folders)
     if not runs:
         raise FileNotFoundError(
             f"no rl-zoo3 run under {log_folder} (expected <algo>/<env>_<n>/ folders with Monitor CSVs)"
@@ -339,7 +375,7 @@ def write_report(
             f"\n\nEvery run as it stood at {until_step:,} env steps (the episodes that had ended by then)."
         )
     if unfinished:
-        names = ", ".join(f"{run.algo} {run.env_id} seed {run.seed}" for run in unfinished)
+        names = ", ".join(f"{_display(_agent(run))} {run.env_id} seed {run.seed}" for run in unfinished)
         table += f"\n\nLeft out, not finished: {names}."
     (out / "table.md").write_text(table + "\n")
     compact = {env: {label: dict(row) for label, row in rows.items()} for env, rows in summary.items()}
