@@ -342,6 +342,10 @@ def main(argv: list[str] | None = None) -> int:
         "--include-unfinished", action="store_true",
         help="rl-zoo3 folders: also report runs without their final model (a sweep in progress)",
     )  # fmt: skip
+    parser.add_argument(
+        "--agents", default=None,
+        help="rl-zoo3 folders: comma-separated agents to report (raif,raif-no-ig,ppo-state,...; default all)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     zoo = [_is_zoo_folder(Path(item)) for item in args.inputs]
     if any(zoo) and not all(zoo):
@@ -356,7 +360,8 @@ def main(argv: list[str] | None = None) -> int:
         from sb3_raif.zoo.report import write_report
 
         try:
-            write_report(args.inputs, args.out, args.window, args.include_unfinished, args.until_step)
+            agents = None if args.agents is None else [a.strip() for a in args.agents.split(",") if a.strip()]
+            write_report(args.inputs, args.out, args.window, args.include_unfinished, args.until_step, agents)
         except (FileNotFoundError, ValueError) as error:
             print(f"error: {error}", file=sys.stderr)
             return 2

@@ -245,10 +245,20 @@ def test_ablations_are_agents_of_their_own_across_folders(tmp_path, capsys):
     assert "| R-AIF without IG | -200.0 ± 0.0 |" in table
     assert "| R-AIF without CRSPP, positive buffer M+ |" in table
     assert "| R-AIF | **-60.0 ± 0.0** |" in table
+    only = write_report(folders, tmp_path / "only", agents=["raif", "raif-no-ig"])[ENV_ID]
+    assert list(only) == ["raif", "raif-no-ig"]
+    with pytest.raises(ValueError, match=r"no run of sac under .*its agents: dreamer, raif, raif-no-crspp"):
+        write_report(folders, tmp_path / "none", agents=["raif", "sac"])
 
     # the CLI: every folder together; a run given twice, or folders mixed with CSVs, is refused
     assert report_main([*map(str, folders), "--out", str(tmp_path / "cli")]) == 0
     assert "R-AIF without IG" in capsys.readouterr().out
+    assert (
+        report_main([*map(str, folders), "--agents", "raif, dreamer", "--out", str(tmp_path / "cli2")]) == 0
+    )
+    assert "without" not in capsys.readouterr().out
+    assert report_main([*map(str, folders), "--agents", "nope", "--out", str(tmp_path / "cli3")]) == 2
+    assert "no run of nope" in capsys.readouterr().err
     assert report_main([str(folders[1]), str(folders[1]), "--out", str(tmp_path / "x")]) == 2
     assert f"R-AIF without IG on {ENV_ID} seed 0 is in two folders" in capsys.readouterr().err
     csv_file = next((tmp_path / "full").rglob("*.monitor.csv"))

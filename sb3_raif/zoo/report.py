@@ -340,6 +340,7 @@ def write_report(
     window: int = 100,
     include_unfinished: bool = False,
     until_step: int | None = None,
+    agents: Sequence[str] | None = None,
 ) -> dict[str, Any]:
     """Write ``table.md``, ``summary.json`` and one ``curves_<env>.png`` per env into ``out``.
 
@@ -348,8 +349,11 @@ def write_report(
         ended by then), e.g. to compare runs of different budgets at an equal one
     :param include_unfinished: also report runs that have not reached their budget (no final
         model yet: a sweep in progress); by default they are left out and ``table.md`` names them
+    :param agents: report only these agents (the summary's keys: ``raif``, ``raif-no-ig``,
+        ``ppo-state``, ...); ``None``: all
     :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
-    :raises ValueError: the same run (agent, env, seed) in two of the folders
+    :raises ValueError: the same run (agent, env, seed) in two of the folders; an agent of
+        ``agents`` with no run there
     :return: the summary (as written to ``summary.json``)
     """
     folders = [log_folder] if isinstance(log_folder, (str, Path)) else list(log_folder)
@@ -359,6 +363,14 @@ def write_report(
         raise FileNotFoundError(
             f"no rl-zoo3 run under {log_folder} (expected <algo>/<env>_<n>/ folders with Monitor CSVs)"
         )
+    if agents is not None:
+        present = sorted({_agent(run) for run in runs})
+        missing = [agent for agent in agents if agent not in present]
+        if missing:
+            raise ValueError(
+                f"no run of {', '.join(missing)} under {log_folder}; its agents: {', '.join(present)}"
+            )
+        runs = [run for run in runs if _agent(run) in agents]
     unfinished = [] if include_unfinished else [run for run in runs if not run.finished]
     runs = [run for run in runs if run not in unfinished]
     if not runs:
