@@ -318,6 +318,27 @@ def test_record_episode_and_open_loop_strip():
     assert np.array_equal(strip[:64, :64], episode.observations[0])  # top row: the real frames
 
 
+class _SucceedsOnceThenGoesOn(gym.Wrapper):
+    """Success at step 2 only, truncation at step 5: a task that continues after success."""
+
+    def reset(self, **kwargs):
+        self.steps = 0
+        return self.env.reset(**kwargs)
+
+    def step(self, action):
+        obs, reward, _, _, info = self.env.step(action)
+        self.steps += 1
+        return obs, reward, False, self.steps == 5, {**info, "is_success": self.steps == 2}
+
+
+def test_record_episode_counts_a_success_before_the_last_step():
+    from sb3_raif.raif.figures import record_episode
+
+    model = RAIF("MultiCamPolicy", ENV_ID, **FAST)
+    episode = record_episode(model, _SucceedsOnceThenGoesOn(gym.make(ENV_ID)), seed=3)
+    assert episode.actions.shape == (5, 1) and episode.success
+
+
 def test_demo_pictures_for_the_episode_the_agent_plays(tmp_path):
     from sb3_raif.demo import pictures
 

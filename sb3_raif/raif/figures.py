@@ -22,7 +22,8 @@ class Episode(NamedTuple):
 
     :param observations: ``T + 1`` observations ``(T + 1, ...)``, or a dict of such arrays
     :param actions: the ``T`` actions sent to the env ``(T, A)``
-    :param success: ``info["is_success"]`` at the last step
+    :param success: whether any step succeeded (``info["is_success"]``; Meta-World and robosuite
+        continue after success, so the last step's flag is not the episode's)
     """
 
     observations: np.ndarray | dict[str, np.ndarray]
@@ -51,8 +52,8 @@ def record_episode(
         seen.append(obs)
         actions.append(np.asarray(action[0], np.float32))
         start, steps = np.zeros(1, bool), steps + 1
+        success = success or bool(info.get("is_success", False))
         if terminated or truncated:
-            success = bool(info.get("is_success", False))
             break
     stacked: np.ndarray | dict[str, np.ndarray]
     if isinstance(seen[0], dict):
