@@ -245,6 +245,10 @@ def test_ablations_are_agents_of_their_own_across_folders(tmp_path, capsys):
     assert "| R-AIF without IG | -200.0 ± 0.0 |" in table
     assert "| R-AIF without CRSPP, positive buffer M+ |" in table
     assert "| R-AIF | **-60.0 ± 0.0** |" in table
+    assert "Fewer than" not in table
+    write_report(folders[:1], tmp_path / "w150", window=150)  # 120 episodes a run
+    short = "Fewer than 150 episodes (the metrics are over all of them): DreamerV3-style 120, R-AIF 120."
+    assert short in (tmp_path / "w150" / "table.md").read_text()
     only = write_report(folders, tmp_path / "only", agents=["raif", "raif-no-ig"])[ENV_ID]
     assert list(only) == ["raif", "raif-no-ig"]
     with pytest.raises(ValueError, match=r"no run of sac under .*its agents: dreamer, raif, raif-no-crspp"):

@@ -222,6 +222,16 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
                     p = published[key]
                     cells = " | ".join(f"*{p[k][0]} ± {p[k][1]}*" for k in ("acr", "rs", "sr"))
                     lines.append(f"| *{name} (paper)* | {cells} | *{budget:,}* | *{paper['seeds']}* | | |")
+        short = [
+            f"{_display(agent)} {min(seed['episodes'] for seed in r['per_seed'])}"
+            for agent, r in rows.items()
+            if r.get("per_seed") and min(seed["episodes"] for seed in r["per_seed"]) < window
+        ]
+        if short:  # long episodes (Meta-World: 160 steps) at a small budget
+            lines += [
+                "",
+                f"Fewer than {window} episodes (the metrics are over all of them): {', '.join(short)}.",
+            ]
         lines.append("")
     lines.append(
         f"Over the last {window} training episodes of each seed; mean ± std over seeds (population std). "
