@@ -66,6 +66,8 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     limited = write_report(out, seed_data / "report_cut", until_step=cut)[ENV_ID]["raif"]
     assert all(s["env_steps"] <= cut for s in limited["per_seed"])
     assert limited["wall_time_s"] is None  # the runs' times are of their whole budget
+    whole = write_report(out, seed_data / "report_whole", until_step=10**6)[ENV_ID]["raif"]
+    assert whole["wall_time_s"] == mc["raif"]["wall_time_s"]  # nothing cut: the times hold
     episodes = [sum(s["episodes"] for s in row["per_seed"]) for row in (limited, mc["raif"])]
     assert episodes[0] < episodes[1]
     assert f"as it stood at {cut:,} env steps" in (seed_data / "report_cut" / "table.md").read_text()

@@ -115,13 +115,17 @@ def _seed_metrics(run: ZooRun, episodes: dict[str, np.ndarray], window: int) -> 
     }
 
 
-def _episodes(run: ZooRun, until_step: int | None) -> dict[str, np.ndarray]:
-    """The run's episodes, only those that ended by ``until_step`` env steps when it is given."""
-    episodes = read_monitor_episodes(run.path)
+def _cut(episodes: dict[str, np.ndarray], until_step: int | None) -> dict[str, np.ndarray]:
+    """The episodes that ended by ``until_step`` env steps (all when it is None)."""
     if until_step is None:
         return episodes
     keep = episodes["env_steps"] <= until_step
     return {key: value[keep] for key, value in episodes.items()}
+
+
+def _episodes(run: ZooRun, until_step: int | None) -> dict[str, np.ndarray]:
+    """The run's episodes, only those that ended by ``until_step`` env steps when it is given."""
+    return _cut(read_monitor_episodes(run.path), until_step)
 
 
 def summarize_runs(
@@ -130,16 +134,17 @@ def summarize_runs(
     """pixel env id -> agent (algo, ``<algo>-state``) -> the summary of its seeds (module docstring).
 
     :param until_step: count only the episodes that ended by this many env steps (an equal budget
-        for runs of different lengths); ``None``: all
+        for runs of different lengths; the wall time only of runs that had ended by then); ``None``: all
     """
     groups: OrderedDict[str, OrderedDict[str, list[dict]]] = OrderedDict()
     for run in runs:
-        episodes = _episodes(run, until_step)
+        everything = read_monitor_episodes(run.path)
+        episodes = _cut(everything, until_step)
         if not len(episodes["return"]):
             continue
         metrics = _seed_metrics(run, episodes, window)
-        if until_step is not None:
-            metrics["wall_time_s"] = None  # the run's time is of its whole budget, not of the cut
+        if len(episodes["return"]) < len(everything["return"]):
+            metrics["wall_time_s"] = None  # the run went on past the cut: its time is of more steps
         groups.setdefault(_pixel_id(run.env_id), OrderedDict()).setdefault(_agent(run), []).append(metrics)
     summary: OrderedDict[str, OrderedDict[str, dict]] = OrderedDict()
     for env_id, agents in groups.items():
