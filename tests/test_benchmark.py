@@ -239,6 +239,8 @@ def test_ablations_are_agents_of_their_own_across_folders(tmp_path, capsys):
     _zoo_run(tmp_path / "no_ig", "raif", 0, {"preset": "tiny", "use_ig": False}, failed)
     _zoo_run(tmp_path / "no_two", "raif", 0, {"use_positive_buffer": False, "use_crspp": False}, failed)
     assert find_runs(tmp_path / "no_two")[0].ablated == ("crspp", "positive_buffer")
+    _zoo_run(tmp_path / "sac", "sac", 0, {"use_sde": False}, failed)  # off by default: no ablation
+    assert find_runs(tmp_path / "sac")[0].ablated == ()
     folders = [tmp_path / "full", tmp_path / "no_ig", tmp_path / "no_two"]
     summary = write_report(folders, tmp_path / "report")[ENV_ID]
     assert list(summary) == ["dreamer", "raif", "raif-no-ig", "raif-no-crspp-no-positive_buffer"]

@@ -4,7 +4,8 @@ rl-zoo3's layout is ``<log folder>/<algo>/<env name>_<n>/`` with SB3 Monitor CSV
 (``<rank>.monitor.csv``: ``r``, ``l``, ``t`` and the ``info_keywords``: ``is_success`` of each
 episode's last step, ``episode_success`` when any step succeeded) and ``<env name>/args.yml``,
 ``config.yml`` (what the run was started with). A run whose ``config.yml`` turns a part off
-(``use_<part>: False``, an ablation) is told apart from the full agent by :attr:`ZooRun.ablated`.
+(``use_<part>: False`` where the algorithm has it on by default, an ablation) is told apart from
+the full agent by :attr:`ZooRun.ablated`.
 """
 
 from __future__ import annotations
@@ -76,7 +77,24 @@ def _args_of(folder: Path) -> dict | None:
     return None
 
 
-def _ablated_of(folder: Path) -> tuple[str, ...]:
+def _parts_on_by_default(algo: str) -> frozenset[str]:
+    """The algorithm's ``use_<part>`` arguments that default to True: the parts an ablation can turn
+    off (``use_sde: False`` of SAC, off by default anyway, is no ablation)."""
+    import inspect
+
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_raif.zoo import register_algos
+
+    register_algos()
+    cls = ALGOS.get(algo)
+    if cls is None:
+        return frozenset()
+    parameters = inspect.signature(cls.__init__).parameters.values()
+    return frozenset(p.name for p in parameters if p.name.startswith("use_") and p.default is True)
+
+
+def _ablated_of(folder: Path, algo: str) -> tuple[str, ...]:
     """The parts a run's ``config.yml`` (its hyperparameters, overrides included) turned off."""
     import yaml
 
@@ -84,13 +102,8 @@ def _ablated_of(folder: Path) -> tuple[str, ...]:
         with open(config_file) as handle:
             config = yaml.load(handle, Loader=yaml.UnsafeLoader)
         if isinstance(config, dict):
-            return tuple(
-                sorted(
-                    key.removeprefix("use_")
-                    for key, value in config.items()
-                    if isinstance(key, str) and key.startswith("use_") and value is False
-                )
-            )
+            switches = _parts_on_by_default(algo)
+            return tuple(sorted(key.removeprefix("use_") for key in switches if config.get(key) is False))
     return ()
 
 
@@ -106,7 +119,9 @@ def find_runs(log_folder: str | Path) -> list[ZooRun]:
             if args is None:
                 continue
             seed = int(args.get("seed") or 0)
-            runs.append(ZooRun(folder, algo_dir.name, str(args["env"]), seed, _ablated_of(folder)))
+            runs.append(
+                ZooRun(folder, algo_dir.name, str(args["env"]), seed, _ablated_of(folder, algo_dir.name))
+            )
     return sorted(runs, key=lambda r: (r.algo, len(r.ablated), r.ablated, r.env_id, r.seed))
 
 
