@@ -36,6 +36,10 @@ saved RAIF: the model plays one episode of ``ENV`` and the PNG shows evenly spac
 (top) over CRSPP's goal images for them (a row per ``--mode``), per camera
 (:mod:`sb3_raif.raif.figures`); it also prints how close CRSPP's posterior is to the world model's
 (:func:`sb3_raif.raif.visualization.preference_alignment`).
+
+``python -m sb3_raif.report objective MODEL ENV --buffer PKL`` prints how much each term of G (reward,
+CRSPP similarity, -IG) varies over imagined rollouts of the model's replay buffer, beside the return
+scale its advantages are divided by (:mod:`sb3_raif.raif.objective_terms`).
 """
 
 from __future__ import annotations
@@ -311,14 +315,77 @@ def preferences_main(argv: list[str]) -> int:
     return 0
 
 
+def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
+    """A Markdown table of :func:`~sb3_raif.raif.objective_terms.objective_terms`' statistics."""
+    lines = [
+        "| term of G | mean per step | std per step | std of its sum over H | of the return scale S "
+        "| corr with G |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, row in stats.items():
+        lines.append(
+            f"| {name} | {row['mean']:+.4f} | {row['std']:.4f} | {row['horizon_std']:.4f} "
+            f"| {row['of_scale']:.3f} | {row['corr']:+.3f} |"
+        )
+    return (
+        "\n".join(lines)
+        + f"\n\nS (the return scale the advantages are divided by): {stats['G']['scale']:.4f}"
+    )
+
+
+def objective_main(argv: list[str]) -> int:
+    """``python -m sb3_raif.report objective MODEL ENV --buffer PKL``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m sb3_raif.report objective",
+        description="Each term of G (reward, CRSPP similarity, -IG; eq. 7) over imagined rollouts of "
+        "a saved agent's replay buffer, beside the return scale its advantages are divided by.",
+    )
+    parser.add_argument("model", help="a saved RAIF or Dreamer .zip")
+    parser.add_argument("env", help="gymnasium env id with the model's observation space")
+    parser.add_argument(
+        "--buffer", required=True,
+        help="its replay buffer (save_replay_buffer; the benchmark's "
+        "rl_model_replay_buffer_<steps>_steps.pkl)",
+    )  # fmt: skip
+    parser.add_argument("--batches", type=int, default=8, help="replayed B x T batches (8)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the batch sampling and rollouts (0)")
+    parser.add_argument("--device", default="auto", help="torch device (auto)")
+    args = parser.parse_args(argv)
+    import gymnasium as gym
+
+    import sb3_raif
+    from sb3_raif.raif.objective_terms import objective_terms
+
+    try:
+        env = gym.make(args.env)
+    except gym.error.Error as error:
+        print(f"error: cannot make env {args.env!r}: {error}", file=sys.stderr)
+        return 2
+    try:
+        model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
+        model.load_replay_buffer(args.buffer)
+        model.set_random_seed(args.seed)
+        stats = objective_terms(model, args.batches)
+    except (ValueError, FileNotFoundError, KeyError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    finally:
+        env.close()
+    print(format_objective_terms(stats))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["preferences"]:
         return preferences_main(argv[1:])
+    if argv[:1] == ["objective"]:
+        return objective_main(argv[1:])
     parser = argparse.ArgumentParser(
         prog="python -m sb3_raif.report",
         description=__doc__.split("\n")[0],
-        epilog="python -m sb3_raif.report preferences MODEL ENV --out FILE.png: a model's Figure-3 strip",
+        epilog="python -m sb3_raif.report preferences MODEL ENV --out FILE.png: a model's Figure-3 "
+        "strip; python -m sb3_raif.report objective MODEL ENV --buffer PKL: the terms of its G",
     )
     parser.add_argument(
         "inputs",

@@ -22,3 +22,18 @@ def pumping_env():
     import sb3_raif  # noqa: F401
 
     return lambda: Pumping(gym.make("sb3_raif/PixelMountainCar-v0"))
+
+
+@pytest.fixture(scope="session")
+def mountain_car_seed_data(tmp_path_factory):
+    """A Minari root holding 200 steps of the heuristic expert on pixel mountain car
+    (``sb3_raif/mountain-car-expert-v0``); point ``MINARI_DATASETS_PATH`` at it to use it."""
+    from sb3_raif.experts.collect import collect_dataset
+
+    root = tmp_path_factory.mktemp("datasets")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MINARI_DATASETS_PATH", str(root))
+        collect_dataset(
+            "sb3_raif/PixelMountainCar-v0", "heuristic", 200, "sb3_raif/mountain-car-expert-v0", seed=0
+        )
+    return root

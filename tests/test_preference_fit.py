@@ -13,19 +13,10 @@ ENV_ID = "sb3_raif/PixelMountainCar-v0"
 FAST = dict(preset="debug", batch_size=4, sequence_length=8, learning_starts=64, buffer_size=3_000, seed=0)
 
 
-@pytest.fixture(scope="module")
-def seed_data(tmp_path_factory):
-    from sb3_raif.experts.collect import collect_dataset
-
-    root = tmp_path_factory.mktemp("datasets")
-    with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("MINARI_DATASETS_PATH", str(root))
-        collect_dataset(ENV_ID, "heuristic", 200, "sb3_raif/mountain-car-expert-v0", seed=0)
-    return root
-
-
-def test_fitting_aligns_crspp_with_the_world_model_and_touches_nothing_else(seed_data, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(seed_data))
+def test_fitting_aligns_crspp_with_the_world_model_and_touches_nothing_else(
+    mountain_car_seed_data, monkeypatch
+):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
     model = RAIF("MultiCamPolicy", ENV_ID, expert_data="sb3_raif/mountain-car-expert-v0", **FAST)
     before = {k: v.clone() for k, v in model.policy.world_model.state_dict().items()}
     actor = {k: v.clone() for k, v in model.policy.behavior.state_dict().items()}
@@ -44,8 +35,8 @@ def test_fitting_aligns_crspp_with_the_world_model_and_touches_nothing_else(seed
     assert any(not th.equal(v, crspp[k]) for k, v in model.policy.crspp.state_dict().items())
 
 
-def test_a_loaded_model_refills_its_seed_data(seed_data, monkeypatch, tmp_path):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(seed_data))
+def test_a_loaded_model_refills_its_mountain_car_seed_data(mountain_car_seed_data, monkeypatch, tmp_path):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
     model = RAIF("MultiCamPolicy", ENV_ID, expert_data="sb3_raif/mountain-car-expert-v0", **FAST)
     model.save(tmp_path / "agent.zip")
     loaded = RAIF.load(tmp_path / "agent.zip", env=gym.make(ENV_ID))
@@ -55,8 +46,8 @@ def test_a_loaded_model_refills_its_seed_data(seed_data, monkeypatch, tmp_path):
     assert loaded.replay_buffer.positive.size() > 0
 
 
-def test_clear_errors(seed_data, monkeypatch):
-    monkeypatch.setenv("MINARI_DATASETS_PATH", str(seed_data))
+def test_clear_errors(mountain_car_seed_data, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
     with pytest.raises(ValueError, match="use_crspp=False"):
         fit_preferences(RAIF("MultiCamPolicy", ENV_ID, use_crspp=False, **FAST), 5)
     with pytest.raises(ValueError, match="without expert_data"):

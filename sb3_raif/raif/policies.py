@@ -217,11 +217,15 @@ class RAIFPolicy(BasePolicy):
         with flush_denormals(self.flush_denormals):
             return self._train_world_model(samples)
 
-    def _train_world_model(self, samples: SequenceSamples) -> tuple[dict[str, th.Tensor], dict[str, float]]:
-        p = self.preset
+    def prepare_world_model(self) -> None:
+        """Set the world model's conv precision and compiled paths from the policy's settings."""
         depth = self.preset.cnn_depth if self.world_model.image_keys else None
         self.world_model.conv_dtype = resolve_precision(self.precision, self.device, depth)
         self.world_model.use_compiled(self.compile_networks)
+
+    def _train_world_model(self, samples: SequenceSamples) -> tuple[dict[str, th.Tensor], dict[str, float]]:
+        p = self.preset
+        self.prepare_world_model()
         out: dict[str, th.Tensor] = {}
         loss, post, metrics = self.world_model.loss(samples, embed_out=out)
         starts = detach_states(post)
@@ -267,14 +271,20 @@ class RAIFPolicy(BasePolicy):
 
     def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
         """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - ig_scale * IG`` with the preset's
-        ``g_*`` scales (``ig_scale``: the authors' ``1 / sqrt(stoch)`` by default)."""
+        ``g_*`` scales (``ig_scale``: the authors' ``1 / sqrt(stoch)`` by default).
+
+        After a call the function's ``metrics`` hold the terms' batch means (unscaled) and its
+        ``terms`` each term's scaled, detached share of G, ``(H, N)`` (the terms add up to G;
+        :mod:`sb3_raif.raif.objective_terms` reads them)."""
         p = self.preset
         if self.crspp is None and self.info_gain is None:
             return None
         extra: dict[str, th.Tensor] = {}
+        terms: dict[str, th.Tensor] = {}
 
         def objective(traj: dict[str, th.Tensor]) -> th.Tensor:
             g = p.g_reward * traj["reward"]
+            terms["reward"] = g.detach()
             if self.crspp is not None and pref_start is not None:
                 with th.no_grad():
                     # The preference rollout: CRSPP's prior rolled H steps action-free from its posterior.
@@ -284,6 +294,7 @@ class RAIFPolicy(BasePolicy):
                     target = self.crspp.get_feat(pref)[1:]
                 similarity = cosine_to_target(traj["feat"][1:], target)
                 g = g + p.g_similarity * similarity
+                terms["similarity"] = (p.g_similarity * similarity).detach()
                 extra["behavior/preference_similarity"] = similarity.detach().mean()
             if self.info_gain is not None:
                 feat, action = traj["feat"][:-1], traj["action"]
@@ -292,10 +303,12 @@ class RAIFPolicy(BasePolicy):
                 )
                 # The authors scale eq. 13's IG by 1 / sqrt(stoch) (preset.ig_scale); logged unscaled.
                 g = g - p.g_info_gain * p.info_gain_scale * info_gain
+                terms["info_gain"] = (-p.g_info_gain * p.info_gain_scale * info_gain).detach()
                 extra["behavior/info_gain"] = info_gain.detach().mean()
             return g
 
         objective.metrics = extra  # type: ignore[attr-defined]
+        objective.terms = terms  # type: ignore[attr-defined]
         return objective
 
     def _actor_refresh_loss(

@@ -509,19 +509,22 @@ class RAIF(OffPolicyAlgorithm):
         owed = int(steps * self.train_ratio / (self.batch_size * self.sequence_length)) + 1
         return max(0, owed - self._schedule_updates)
 
-    def _sample_batch(self):
-        """The batch of the next update: alternately from M and M+ (once M+ holds B x T rows)."""
+    def _sample_batch(self, update: int | None = None):
+        """The batch of update number ``update`` (default: the next): alternately from M and M+
+        (once M+ holds B x T rows)."""
         if self.use_positive_buffer:
+            assert isinstance(self.replay_buffer, DualSequenceReplayBuffer)  # _setup_model checks it
             samples, positive = self.replay_buffer.sample_alternating(
-                self._n_updates_done, self.batch_size, self.sequence_length, env=self._vec_normalize_env
+                self._n_updates_done if update is None else update,
+                self.batch_size,
+                self.sequence_length,
+                env=self._vec_normalize_env,
             )
         else:
             samples = self.replay_buffer.sample(
                 self.batch_size, self.sequence_length, env=self._vec_normalize_env
             )
             positive = False
-        if "rho" in samples.extras:
-            self.logger.record_mean("train/rho_mean", float(samples.extras["rho"].mean()))
         return samples, positive
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
@@ -555,6 +558,8 @@ class RAIF(OffPolicyAlgorithm):
         would poison (:meth:`_skip_nonfinite`)."""
         samples, positive = self._sample_batch()
         metrics: dict[str, float] = {}
+        if "rho" in samples.extras:
+            metrics["train/rho_mean"] = float(samples.extras["rho"].mean())
         if self.use_positive_buffer:
             metrics["train/positive_fraction"] = float(positive)
         post, model_metrics = self.policy.train_world_model(samples)
