@@ -323,9 +323,10 @@ def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, row in stats.items():
+        corr = f"{row['corr']:+.3f}" if np.isfinite(row["corr"]) else "none (constant)"
         lines.append(
             f"| {name} | {row['mean']:+.4f} | {row['std']:.4f} | {row['horizon_std']:.4f} "
-            f"| {row['of_scale']:.3f} | {row['corr']:+.3f} |"
+            f"| {row['of_scale']:.3f} | {corr} |"
         )
     return (
         "\n".join(lines)
