@@ -241,6 +241,17 @@ def _is_zoo_folder(path: Path) -> bool:
     return path.is_dir() and any(path.glob("*/*_*/*monitor.csv"))
 
 
+def _make_env(env_id: str):
+    """``gym.make(env_id)``, or None after printing why it cannot be made."""
+    import gymnasium as gym
+
+    try:
+        return gym.make(env_id)
+    except gym.error.Error as error:
+        print(f"error: cannot make env {env_id!r}: {error}", file=sys.stderr)
+        return None
+
+
 def preferences_main(argv: list[str]) -> int:
     """``python -m sb3_raif.report preferences MODEL ENV --out FILE.png``."""
     parser = argparse.ArgumentParser(
@@ -278,15 +289,11 @@ def preferences_main(argv: list[str]) -> int:
         "saved model is not changed; sb3_raif.raif.preference_fit)",
     )  # fmt: skip
     args = parser.parse_args(argv)
-    import gymnasium as gym
-
     import sb3_raif
     from sb3_raif.raif.figures import preference_alignment, preference_figure
 
-    try:
-        env = gym.make(args.env)
-    except gym.error.Error as error:
-        print(f"error: cannot make env {args.env!r}: {error}", file=sys.stderr)
+    env = _make_env(args.env)
+    if env is None:
         return 2
     try:
         model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
@@ -352,15 +359,11 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the batch sampling and rollouts (0)")
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
-    import gymnasium as gym
-
     import sb3_raif
     from sb3_raif.raif.objective_terms import objective_terms
 
-    try:
-        env = gym.make(args.env)
-    except gym.error.Error as error:
-        print(f"error: cannot make env {args.env!r}: {error}", file=sys.stderr)
+    env = _make_env(args.env)
+    if env is None:
         return 2
     try:
         model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
