@@ -212,6 +212,27 @@ def test_first_step_reaching_needs_a_full_window():
     assert first_step_reaching({"success": np.zeros(200, bool), "env_steps": np.arange(200)}, 0.9) is None
 
 
+def test_the_mean_curve_holds_a_seed_that_ended_earlier_at_its_last_value():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sb3_raif.zoo.report import _band
+
+    # Seed A ends at 0.2 after step 50; seed B goes on to step 100 at 1.0. Past step 50 the mean is
+    # of both seeds (A held at 0.2), not B's curve alone.
+    a = (np.array([10.0, 50.0]), np.array([0.0, 0.2]))
+    b = (np.array([10.0, 100.0]), np.array([0.0, 1.0]))
+    fig, ax = plt.subplots()
+    _band(ax, [a, b], "agent", points=10)
+    x, mean = ax.lines[0].get_data()
+    plt.close(fig)
+    assert x[-1] == 100.0
+    assert mean[-1] == pytest.approx(0.6)
+    assert mean[0] == pytest.approx(0.0)
+
+
 def test_cli_refuses_an_unknown_algorithm(capsys):
     assert benchmark_main(["--algos", "nope", "--envs", ENV_ID, "--steps", "10", "--out", "x"]) == 2
     assert "no hyperparameter file for 'nope'" in capsys.readouterr().err

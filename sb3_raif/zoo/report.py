@@ -266,9 +266,9 @@ def _band(ax, curves: list[tuple[np.ndarray, np.ndarray]], label: str, points: i
         return
     begin, end = min(x[0] for x, _ in curves), max(x[-1] for x, _ in curves)
     grid = np.linspace(begin, end, points) if end > begin else np.array([end])
-    ys = np.array(
-        [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
-    )
+    # After its last episode a seed's moving average stays where it ended (np.interp holds y[-1]);
+    # dropping the seed there instead would turn the mean into that of the other seeds alone.
+    ys = np.array([np.where(grid >= x[0], np.interp(grid, x, y), np.nan) for x, y in curves])
     with warnings.catch_warnings():  # grid points no seed covers
         warnings.simplefilter("ignore", category=RuntimeWarning)
         mean, std = np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
