@@ -50,7 +50,6 @@ import json
 import os
 import re
 import sys
-import warnings
 from collections import OrderedDict
 from pathlib import Path
 
@@ -205,25 +204,11 @@ def plot_learning_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from sb3_raif.zoo.report import plot_band
+
     fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
     for name, csvs in groups.items():
-        curves = [learning_curve(read_episodes_csv(c), smooth) for c in csvs]
-        curves = [(x, y) for x, y in curves if len(x)]
-        if not curves:
-            continue
-        end = max(x[-1] for x, _ in curves)
-        begin = min(x[0] for x, _ in curves)
-        grid = np.linspace(begin, end, points) if end > begin else np.array([end])
-        # Each seed counts only within the steps it covers.
-        ys = np.array(
-            [np.where((grid >= x[0]) & (grid <= x[-1]), np.interp(grid, x, y), np.nan) for x, y in curves]
-        )
-        with warnings.catch_warnings():  # grid points no seed covers: 'mean of empty slice'
-            warnings.simplefilter("ignore", category=RuntimeWarning)
-            mean, std = np.nanmean(ys, axis=0), np.nanstd(ys, axis=0)
-        line = ax.plot(grid, mean, label=f"{name} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")[0]
-        if len(curves) > 1:
-            ax.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2, linewidth=0)
+        plot_band(ax, [learning_curve(read_episodes_csv(c), smooth) for c in csvs], name, points)
     ax.set_xlabel("env steps")
     ax.set_ylabel(f"episode return ({smooth}-episode moving average)")
     ax.grid(alpha=0.3)

@@ -218,14 +218,14 @@ def test_the_mean_curve_holds_a_seed_that_ended_earlier_at_its_last_value():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sb3_raif.zoo.report import _band
+    from sb3_raif.zoo.report import plot_band
 
     # Seed A ends at 0.2 after step 50; seed B goes on to step 100 at 1.0. Past step 50 the mean is
     # of both seeds (A held at 0.2), not B's curve alone.
     a = (np.array([10.0, 50.0]), np.array([0.0, 0.2]))
     b = (np.array([10.0, 100.0]), np.array([0.0, 1.0]))
     fig, ax = plt.subplots()
-    _band(ax, [a, b], "agent", points=10)
+    plot_band(ax, [a, b], "agent", points=10)
     x, mean = ax.lines[0].get_data()
     plt.close(fig)
     assert x[-1] == 100.0

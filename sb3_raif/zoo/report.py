@@ -39,7 +39,14 @@ from sb3_raif.common.metrics import average_cumulative_reward, relative_stabilit
 from sb3_raif.common.metrics_callback import default_offset
 from sb3_raif.zoo.logs import ZooRun, find_runs, read_monitor_episodes
 
-__all__ = ["DISPLAY", "first_step_reaching", "load_paper_table", "summarize_runs", "write_report"]
+__all__ = [
+    "DISPLAY",
+    "first_step_reaching",
+    "load_paper_table",
+    "plot_band",
+    "summarize_runs",
+    "write_report",
+]
 
 #: How an algorithm is named in the tables.
 DISPLAY = {"raif": "R-AIF", "dreamer": "DreamerV3-style", "ppo": "PPO", "sac": "SAC"}
@@ -260,7 +267,8 @@ def _moving(values: np.ndarray, window: int) -> np.ndarray:
     return (csum[idx] - csum[start]) / (idx - start)
 
 
-def _band(ax, curves: list[tuple[np.ndarray, np.ndarray]], label: str, points: int = 200) -> None:
+def plot_band(ax, curves: list[tuple[np.ndarray, np.ndarray]], label: str, points: int = 200) -> None:
+    """One line per agent on ``ax``: the mean over its seeds' ``(x, y)`` curves, a +- one std band."""
     curves = [(x, y) for x, y in curves if len(x)]
     if not curves:
         return
@@ -312,9 +320,10 @@ def plot_env(
             by_agent.setdefault(_agent(run), []).append(episodes)
     for agent, seeds in sorted(by_agent.items(), key=lambda item: _is_state(item[0])):
         label = _display(agent)
-        _band(ax_sr, [(e["env_steps"], _moving(e["success"].astype(float), window)) for e in seeds], label)
+        success = [(e["env_steps"], _moving(e["success"].astype(float), window)) for e in seeds]
+        plot_band(ax_sr, success, label)
         if not _is_state(agent):  # a state twin's return is of its shaped reward: another scale
-            _band(ax_ret, [(e["env_steps"], _moving(e["return"], window)) for e in seeds], label)
+            plot_band(ax_ret, [(e["env_steps"], _moving(e["return"], window)) for e in seeds], label)
     if expert is not None:
         ax_ret.axhline(expert, color="tab:pink", linestyle="--", label="expert (seed data)")
     ax_sr.set_ylabel(f"success rate ({window}-episode moving average)")
