@@ -39,7 +39,8 @@ saved RAIF: the model plays one episode of ``ENV`` and the PNG shows evenly spac
 
 ``python -m sb3_raif.report objective MODEL ENV --buffer PKL`` prints how much each term of G (reward,
 CRSPP similarity, -IG) varies over imagined rollouts of the model's replay buffer, beside the return
-scale its advantages are divided by (:mod:`sb3_raif.raif.objective_terms`).
+scale its advantages are divided by, and how close the reward head, the continue head and the critic
+are to their targets (:mod:`sb3_raif.raif.objective_terms`).
 """
 
 from __future__ import annotations
@@ -307,6 +308,10 @@ def preferences_main(argv: list[str]) -> int:
     return 0
 
 
+def _corr_cell(corr: float) -> str:
+    return f"{corr:+.3f}" if np.isfinite(corr) else "none (constant)"
+
+
 def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
     """A Markdown table of :func:`~sb3_raif.raif.objective_terms.objective_terms`' statistics."""
     lines = [
@@ -315,10 +320,9 @@ def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
         "|---|---|---|---|---|---|",
     ]
     for name, row in stats.items():
-        corr = f"{row['corr']:+.3f}" if np.isfinite(row["corr"]) else "none (constant)"
         lines.append(
             f"| {name} | {row['mean']:+.4f} | {row['std']:.4f} | {row['horizon_std']:.4f} "
-            f"| {row['of_scale']:.3f} | {corr} |"
+            f"| {row['of_scale']:.3f} | {_corr_cell(row['corr'])} |"
         )
     return (
         "\n".join(lines)
@@ -326,12 +330,41 @@ def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
     )
 
 
+def format_head_fit(fit: dict[str, dict[str, float]]) -> str:
+    """A Markdown table of :func:`~sb3_raif.raif.objective_terms.head_fit`'s statistics."""
+    what = {
+        "reward": "reward head on replayed rows vs their rewards",
+        "continue": "continue head on replayed rows vs their continue flags",
+        "critic": "critic v(s_t) on imagined steps vs their lambda-returns",
+    }
+    lines = [
+        "| head | prediction mean (std) | target mean (std) | RMSE | corr |",
+        "|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {what.get(name, name)} | {row['pred_mean']:+.4f} ({row['pred_std']:.4f}) "
+        f"| {row['target_mean']:+.4f} ({row['target_std']:.4f}) | {row['rmse']:.4f} "
+        f"| {_corr_cell(row['corr'])} |"
+        for name, row in fit.items()
+    ]
+    cont = fit["continue"]
+    if cont["terminal_rows"] > 0:
+        tail = (
+            f"{int(cont['terminal_rows'])} replayed rows end an episode; the continue head gives them "
+            f"{cont['pred_at_terminal']:.3f} on average (1 = continues)."
+        )
+    else:
+        tail = "No replayed row ends an episode."
+    return "\n".join(lines) + "\n\n" + tail
+
+
 def objective_main(argv: list[str]) -> int:
     """``python -m sb3_raif.report objective MODEL ENV --buffer PKL``."""
     parser = argparse.ArgumentParser(
         prog="python -m sb3_raif.report objective",
         description="Each term of G (reward, CRSPP similarity, -IG; eq. 7) over imagined rollouts of "
-        "a saved agent's replay buffer, beside the return scale its advantages are divided by.",
+        "a saved agent's replay buffer, beside the return scale its advantages are divided by, and "
+        "how close the reward head, continue head and critic are to their targets.",
     )
     parser.add_argument("model", help="a saved RAIF or Dreamer .zip")
     parser.add_argument("env", help="gymnasium env id with the model's observation space")
@@ -345,7 +378,7 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
     import sb3_raif
-    from sb3_raif.raif.objective_terms import objective_terms
+    from sb3_raif.raif.objective_terms import replay_diagnostics
 
     env = _make_env(args.env)
     if env is None:
@@ -354,13 +387,15 @@ def objective_main(argv: list[str]) -> int:
         model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
         model.load_replay_buffer(args.buffer)
         model.set_random_seed(args.seed)
-        stats = objective_terms(model, args.batches)
+        stats, fit = replay_diagnostics(model, args.batches)
     except (ValueError, FileNotFoundError, KeyError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     finally:
         env.close()
     print(format_objective_terms(stats))
+    print()
+    print(format_head_fit(fit))
     return 0
 
 
@@ -374,7 +409,8 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m sb3_raif.report",
         description=__doc__.split("\n")[0],
         epilog="python -m sb3_raif.report preferences MODEL ENV --out FILE.png: a model's Figure-3 "
-        "strip; python -m sb3_raif.report objective MODEL ENV --buffer PKL: the terms of its G",
+        "strip; python -m sb3_raif.report objective MODEL ENV --buffer PKL: the terms of its G and "
+        "its heads' fit",
     )
     parser.add_argument(
         "inputs",

@@ -6,7 +6,7 @@ import torch as th
 
 import sb3_raif
 from sb3_raif import RAIF
-from sb3_raif.raif.objective_terms import objective_terms
+from sb3_raif.raif.objective_terms import head_fit, objective_terms, replay_diagnostics
 from sb3_raif.report import main as report_main
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
@@ -45,6 +45,41 @@ def test_terms_add_up_to_g_and_leave_the_model_alone(mountain_car_seed_data, mon
         assert th.equal(value, after[name]), name
 
 
+def test_head_fit_compares_each_head_with_what_it_is_trained_on(mountain_car_seed_data, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
+    model = RAIF("MultiCamPolicy", ENV_ID, expert_data=DATA, **FAST)
+    model.learn(80)
+    before = _state(model)
+    fit = head_fit(model, batches=3)
+    assert set(fit) == {"reward", "continue", "critic"}
+    # Pixel mountain car pays -2 per agent step and 0 on the step that solves it; the expert's
+    # episodes all end solved, so some replayed rows are terminal.
+    assert -2.0 <= fit["reward"]["target_mean"] < -1.0
+    assert fit["continue"]["terminal_rows"] >= 1
+    assert 0.0 <= fit["continue"]["pred_at_terminal"] <= 1.0
+    assert 0.0 < fit["continue"]["target_mean"] < 1.0
+    for row in fit.values():
+        assert row["rmse"] >= 0.0 and row["pred_std"] >= 0.0 and row["target_std"] >= 0.0
+        # the RMSE is at least the gap between the means (and at most gap + both spreads)
+        gap = abs(row["pred_mean"] - row["target_mean"])
+        assert gap - 1e-6 <= row["rmse"] <= gap + row["pred_std"] + row["target_std"] + 1e-6
+    after = _state(model)
+    for name, value in before.items():
+        assert th.equal(value, after[name]), name
+
+
+def test_replay_diagnostics_is_both_from_one_replay(mountain_car_seed_data, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
+    model = RAIF("MultiCamPolicy", ENV_ID, expert_data=DATA, **FAST)
+    sampled = []
+    sample_batch = model._sample_batch
+    monkeypatch.setattr(model, "_sample_batch", lambda update: sampled.append(update) or sample_batch(update))
+    terms, fit = replay_diagnostics(model, batches=2)
+    assert sampled == [0, 1]  # one pass over the batches serves both tables
+    assert set(terms) == {"reward", "similarity", "info_gain", "G"}
+    assert set(fit) == {"reward", "continue", "critic"}
+
+
 def test_the_dreamer_core_has_the_reward_only(mountain_car_seed_data, monkeypatch):
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
     model = sb3_raif.Dreamer("MultiCamPolicy", ENV_ID, expert_data=DATA, **FAST)
@@ -73,6 +108,8 @@ def test_the_command_reads_a_saved_agent_and_its_buffer(
     out = capsys.readouterr().out
     for term in ("| reward |", "| similarity |", "| info_gain |", "| G |", "return scale"):
         assert term in out
+    for head in ("reward head on replayed rows", "continue head", "critic v(s_t)", "an episode"):
+        assert head in out
     assert report_main([*args[:3], "--buffer", str(tmp_path / "missing.pkl")]) == 2
     assert "missing.pkl" in capsys.readouterr().err
     assert report_main(["objective", str(tmp_path / "agent.zip"), "NoSuchEnv-v9", "--buffer", "x"]) == 2

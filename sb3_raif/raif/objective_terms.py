@@ -8,6 +8,11 @@ state, Algorithm 2), without any optimiser step, and measures each term's share 
 rollouts. What reaches the actor is the advantage ``(R - v) / S`` (eq. 8-10, ``S`` the return
 scale), so a term whose sum over the horizon varies by a small fraction of ``S`` between rollouts
 hardly changes which actions the actor prefers, whatever its mean.
+
+A term can also be flat because the head that makes it has not learnt yet: :func:`head_fit` sets the
+reward and continue heads beside the replayed rewards and terminations, and the critic beside the
+lambda-returns it is trained on (eq. 9). A critic far from its targets bootstraps nothing, and the
+returns then see only the ``H`` imagined steps.
 """
 
 from __future__ import annotations
@@ -18,16 +23,27 @@ import torch as th
 
 from sb3_raif.raif.world_model import detach_states, flatten_states
 
-__all__ = ["objective_terms"]
+__all__ = ["head_fit", "objective_terms", "replay_diagnostics"]
 
 
-def _rollout_terms(model: Any, update: int) -> tuple[dict[str, th.Tensor], th.Tensor, float]:
-    """The terms of G ``(H, N)``, G itself and the return scale for the batch of update ``update``."""
+def _rollout_terms(
+    model: Any, update: int
+) -> tuple[dict[str, th.Tensor], th.Tensor, float, dict[str, th.Tensor]]:
+    """The terms of G ``(H, N)``, G itself, the return scale and the heads' predictions beside their
+    targets (flattened) for the batch of update ``update``."""
     policy = model.policy
     samples, _positive = model._sample_batch(update)
     policy.prepare_world_model()
     out: dict[str, th.Tensor] = {}
-    _loss, post, _metrics = policy.world_model.loss(samples, embed_out=out)
+    world_model = policy.world_model
+    _loss, post, _metrics = world_model.loss(samples, embed_out=out)
+    feat = world_model.get_feat(post)
+    heads = {
+        "reward_pred": world_model.reward_dist(feat).mean().flatten(),
+        "reward_target": samples.reward.flatten().to(feat.dtype),
+        "cont_pred": th.sigmoid(world_model.cont_logits(feat)).flatten(),
+        "cont_target": samples.cont.flatten().to(feat.dtype),
+    }
     starts = flatten_states(detach_states(post))
     pref_start = None
     if policy.crspp is not None:
@@ -45,7 +61,55 @@ def _rollout_terms(model: Any, update: int) -> tuple[dict[str, th.Tensor], th.Te
         frozen_modules=frozen_modules,
     )
     terms = dict(objective.terms) if objective is not None else {"reward": traj["objective"].detach()}
-    return terms, traj["objective"].detach(), metrics["behavior/return_scale"]
+    # The critic is trained on every imagined step's lambda-return (eq. 9), so compare them all.
+    heads["value_pred"] = traj["value"][:-1].detach().flatten()
+    heads["value_target"] = traj["return"].detach().flatten()
+    return terms, traj["objective"].detach(), metrics["behavior/return_scale"], heads
+
+
+def _replay(model: Any, batches: int) -> tuple[dict[str, th.Tensor], list[float], dict[str, th.Tensor]]:
+    """Replay ``batches`` batches without optimiser steps: the terms of G and G ``(H, N * batches)``,
+    the return scales and the heads' predictions and targets; the model is left as it was."""
+    if batches < 1:
+        raise ValueError(f"batches must be >= 1, got {batches}")
+    buffer = model.replay_buffer
+    if buffer is None or buffer.n_valid_windows(model.sequence_length) == 0:
+        raise ValueError(
+            f"replaying G needs a replay buffer with windows of {model.sequence_length} steps: "
+            "load one with model.load_replay_buffer(path) (the benchmark's checkpoints keep "
+            "rl_model_replay_buffer_<steps>_steps.pkl)"
+        )
+    policy = model.policy
+    normalizer = policy.behavior.return_normalizer
+    normalizer_state = {k: v.clone() for k, v in normalizer.state_dict().items()}
+    was_training, compiled = policy.training, policy.compile_networks
+    policy.set_training_mode(False)
+    # Eager: a few batches without gradients are not worth compiling graphs for.
+    policy.compile_networks = False
+    collected: dict[str, list[th.Tensor]] = {}
+    heads: dict[str, list[th.Tensor]] = {}
+    scales = []
+    try:
+        with th.no_grad():
+            for update in range(batches):
+                terms, g, scale, fit = _rollout_terms(model, update)
+                for name, value in {**terms, "G": g}.items():
+                    collected.setdefault(name, []).append(value)
+                for name, value in fit.items():
+                    heads.setdefault(name, []).append(value)
+                scales.append(scale)
+    finally:
+        normalizer.load_state_dict(normalizer_state)
+        policy.set_training_mode(was_training)
+        policy.compile_networks = compiled
+        policy.prepare_world_model()
+    terms_cat = {name: th.cat(values, dim=1).double() for name, values in collected.items()}
+    heads_cat = {name: th.cat(values).double() for name, values in heads.items()}
+    return terms_cat, scales, heads_cat
+
+
+def _corr(x: th.Tensor, y: th.Tensor) -> float:
+    return float(th.corrcoef(th.stack([x, y]))[0, 1])
 
 
 def objective_terms(model: Any, batches: int = 8) -> dict[str, dict[str, float]]:
@@ -64,48 +128,77 @@ def objective_terms(model: Any, batches: int = 8) -> dict[str, dict[str, float]]
         term); ``G`` also has ``scale`` (``S``, the mean over the batches)
     :raises ValueError: ``batches < 1`` or no window of ``sequence_length`` steps in the buffer
     """
-    if batches < 1:
-        raise ValueError(f"batches must be >= 1, got {batches}")
-    buffer = model.replay_buffer
-    if buffer is None or buffer.n_valid_windows(model.sequence_length) == 0:
-        raise ValueError(
-            f"objective_terms needs a replay buffer with windows of {model.sequence_length} steps: "
-            "load one with model.load_replay_buffer(path) (the benchmark's checkpoints keep "
-            "rl_model_replay_buffer_<steps>_steps.pkl)"
-        )
-    policy = model.policy
-    normalizer = policy.behavior.return_normalizer
-    normalizer_state = {k: v.clone() for k, v in normalizer.state_dict().items()}
-    was_training, compiled = policy.training, policy.compile_networks
-    policy.set_training_mode(False)
-    # Eager: a few batches without gradients are not worth compiling graphs for.
-    policy.compile_networks = False
-    collected: dict[str, list[th.Tensor]] = {}
-    scales = []
-    try:
-        with th.no_grad():
-            for update in range(batches):
-                terms, g, scale = _rollout_terms(model, update)
-                for name, value in {**terms, "G": g}.items():
-                    collected.setdefault(name, []).append(value)
-                scales.append(scale)
-    finally:
-        normalizer.load_state_dict(normalizer_state)
-        policy.set_training_mode(was_training)
-        policy.compile_networks = compiled
-        policy.prepare_world_model()
+    collected, scales, _heads = _replay(model, batches)
+    return _term_stats(collected, scales)
+
+
+def _term_stats(collected: dict[str, th.Tensor], scales: list[float]) -> dict[str, dict[str, float]]:
     scale = sum(scales) / len(scales)
-    g = th.cat(collected["G"], dim=1).double()
+    g = collected["G"]
     result: dict[str, dict[str, float]] = {}
-    for name, values in collected.items():
-        x = th.cat(values, dim=1).double()
+    for name, x in collected.items():
         horizon_std = float(x.sum(0).std())
         result[name] = {
             "mean": float(x.mean()),
             "std": float(x.std()),
             "horizon_std": horizon_std,
             "of_scale": horizon_std / scale,
-            "corr": float(th.corrcoef(th.stack([x.flatten(), g.flatten()]))[0, 1]),
+            "corr": _corr(x.flatten(), g.flatten()),
         }
     result["G"]["scale"] = scale
     return result
+
+
+def head_fit(model: Any, batches: int = 8) -> dict[str, dict[str, float]]:
+    """How close the reward head, the continue head and the critic are to what they are trained on.
+
+    Replays batches as :func:`objective_terms` does (no optimiser step, the model left as it was):
+    the reward and continue heads on the world-model posterior of every replayed row beside its
+    reward and continue flag (eq. 4), and the critic ``v(s_t)`` of every imagined step beside its
+    lambda-return (eq. 8-9). A head that still predicts about one value for every row (``pred_std``
+    near 0, ``rmse`` near ``target_std``) carries no signal into G or the returns.
+
+    :param model: as for :func:`objective_terms`
+    :param batches: replayed batches
+    :return: for ``reward``, ``continue`` and ``critic``: ``pred_mean``, ``pred_std``,
+        ``target_mean``, ``target_std``, ``rmse`` and ``corr`` (nan where either side is constant);
+        ``continue`` also has ``terminal_rows`` (replayed rows with a termination) and
+        ``pred_at_terminal`` (the head's mean continue probability on them; nan if none)
+    :raises ValueError: as :func:`objective_terms`
+    """
+    _terms, _scales, heads = _replay(model, batches)
+    return _fit_stats(heads)
+
+
+def _fit_stats(heads: dict[str, th.Tensor]) -> dict[str, dict[str, float]]:
+    result: dict[str, dict[str, float]] = {}
+    for name, key in (("reward", "reward"), ("continue", "cont"), ("critic", "value")):
+        pred, target = heads[f"{key}_pred"], heads[f"{key}_target"]
+        result[name] = {
+            "pred_mean": float(pred.mean()),
+            "pred_std": float(pred.std()),
+            "target_mean": float(target.mean()),
+            "target_std": float(target.std()),
+            "rmse": float((pred - target).square().mean().sqrt()),
+            "corr": _corr(pred, target),
+        }
+    terminal = heads["cont_target"] < 0.5
+    result["continue"]["terminal_rows"] = float(terminal.sum())
+    result["continue"]["pred_at_terminal"] = (
+        float(heads["cont_pred"][terminal].mean()) if bool(terminal.any()) else float("nan")
+    )
+    return result
+
+
+def replay_diagnostics(
+    model: Any, batches: int = 8
+) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+    """:func:`objective_terms` and :func:`head_fit` from one replay of the same batches.
+
+    :param model: as for :func:`objective_terms`
+    :param batches: replayed batches
+    :return: ``(terms, fit)`` as the two functions return them
+    :raises ValueError: as :func:`objective_terms`
+    """
+    collected, scales, heads = _replay(model, batches)
+    return _term_stats(collected, scales), _fit_stats(heads)

@@ -80,6 +80,8 @@ sb3_raif/Fetch-Push-State-v0: *fetch_state
 # SAC on the pixel ids: the model-free off-policy baseline (SB3's CnnPolicy for mountain car's one
 # image, MultiInputPolicy for the camera Dicts). SB3's replay stores each observation twice (obs and
 # next_obs): 1e5 rows of one 64x64x3 image are 2.5 GB, of three cameras 7.4 GB.
+# Mountain car updates once per 4 env steps (rl-zoo3's Atari ratio for DQN): one update per step
+# made a 20k-step run about 2.2 h on 2 cores (docs/results.md has the measured cost).
 sb3_raif/PixelMountainCar-v0:
   n_timesteps: !!float 1e6
   policy: 'CnnPolicy'
@@ -89,7 +91,7 @@ sb3_raif/PixelMountainCar-v0:
   learning_rate: !!float 3e-4
   gamma: 0.99
   tau: 0.005
-  train_freq: 1
+  train_freq: 4
   gradient_steps: 1
   ent_coef: 'auto'
   monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
