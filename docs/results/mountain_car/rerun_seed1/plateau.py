@@ -22,6 +22,7 @@ from torch import nn
 
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
+from sb3_raif.raif.figures import record_episode
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 COPIES = 64  # imagined rollouts per start state (latents and actor actions are sampled)
@@ -47,20 +48,25 @@ class HeldAction(nn.Module):
         return Held()
 
 
+class Positions(gym.Wrapper):
+    """Keeps the car's position after the reset and after every step."""
+
+    def reset(self, **kwargs):
+        out = self.env.reset(**kwargs)
+        self.xs = [float(self.env.unwrapped.state[0])]
+        return out
+
+    def step(self, action):
+        out = self.env.step(action)
+        self.xs.append(float(self.env.unwrapped.state[0]))
+        return out
+
+
 def play(model: RAIF, seed: int, deterministic: bool) -> tuple[float, bool, int, float, float, float]:
-    env = gym.make(ENV_ID)
-    obs, _ = env.reset(seed=seed)
-    x0 = float(env.unwrapped.state[0])
-    state, start, done, solved, actions, xs = None, np.ones(1, bool), False, False, [], []
-    while not done:
-        action, state = model.predict(obs, state=state, episode_start=start, deterministic=deterministic)
-        start = np.zeros(1, bool)
-        obs, _, terminated, truncated, info = env.step(action)
-        actions.append(float(np.ravel(action)[0]))
-        xs.append(float(env.unwrapped.state[0]))
-        solved = solved or bool(info.get("is_success", False))
-        done = terminated or truncated
-    return x0, solved, len(actions), float(np.mean(actions[:10])), min(xs), max(xs)
+    env = Positions(gym.make(ENV_ID))
+    episode = record_episode(model, env, deterministic=deterministic, seed=seed)
+    actions, moved = episode.actions[:, 0], env.xs[1:]
+    return env.xs[0], episode.success, len(actions), float(np.mean(actions[:10])), min(moved), max(moved)
 
 
 def episodes_table(model: RAIF, n: int = 20) -> str:
@@ -75,8 +81,8 @@ def episodes_table(model: RAIF, n: int = 20) -> str:
             "|---|---|---|---|---|---|",
         ]
         lines += [
-            f"| {x0:+.3f} | {int(ok)} | {n} | {first:+.2f} | {lo:+.2f} | {hi:+.2f} |"
-            for x0, ok, n, first, lo, hi in rows
+            f"| {x0:+.3f} | {int(ok)} | {steps} | {first:+.2f} | {lo:+.2f} | {hi:+.2f} |"
+            for x0, ok, steps, first, lo, hi in rows
         ]
         lines.append("")
     return "\n".join(lines)
