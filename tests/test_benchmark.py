@@ -10,7 +10,7 @@ from sb3_raif.benchmark import main as benchmark_main
 from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import first_step_reaching, format_table2, load_paper_table, write_report
-from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir
+from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir, trim_monitors
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 DEBUG = {
@@ -109,6 +109,9 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     folder = _killed_at_first_checkpoint(monkeypatch, out, "_on_rollout_end")
     assert not (folder / DONE_FILE).exists()
     first_part = read_monitor_episodes(folder)
+    # an episode the killed attempt ended after its checkpoint: its steps are trained again
+    with open(folder / "0.monitor.csv", "a") as handle:
+        handle.write("-7.0,60,999.0,False,False\n")  # ended at step 160, past the checkpoint
     timing = json.loads((folder / TIMING_FILE).read_text())
     assert timing["steps"] == 150 and timing["wall_time_s"] > 0
     command = "python -m sb3_raif.benchmark --algos raif --steps 300"
@@ -127,6 +130,7 @@ def test_a_run_killed_halfway_resumes_from_its_checkpoint(seed_data, monkeypatch
     assert lines[1] == "r,l,t,is_success,episode_success"
     assert {line.count(",") for line in lines[1:]} == {4}, "the resume appended rows of the same columns"
     np.testing.assert_array_equal(episodes["return"][: len(first_part["return"])], first_part["return"])
+    assert -7.0 not in episodes["return"] and episodes["env_steps"][-1] <= 300, "no episode counted twice"
     assert run("raif", ENV_ID, 0, 300, out, hyperparams=DEBUG) == done, "a finished run is skipped"
 
 
@@ -161,6 +165,21 @@ def test_a_resume_without_the_checkpoints_timing_leaves_the_total_unknown(seed_d
 def _monitor_csv(path, columns, rows):
     body = "\n".join(",".join(str(v) for v in row) for row in rows)
     path.write_text('#{"t_start": 0.0, "env_id": "x"}\n' + ",".join(columns) + "\n" + body + "\n")
+
+
+def test_a_resume_cuts_the_episodes_that_ended_after_its_checkpoint(tmp_path):
+    columns = ["r", "l", "t", "is_success"]
+    rows = [[-50, 50, 1.0, 0], [-70, 70, 2.0, 1], [-90, 90, 3.0, 0]]
+    _monitor_csv(tmp_path / "0.monitor.csv", columns, rows)
+    assert trim_monitors(tmp_path, 120) == 1  # ended at 50, 120 (kept: on the checkpoint), 210
+    assert read_monitor_episodes(tmp_path)["env_steps"].tolist() == [50, 120]
+    assert trim_monitors(tmp_path, 120) == 0, "cutting again changes nothing"
+    assert (tmp_path / "0.monitor.csv").read_text().splitlines()[1] == "r,l,t,is_success"
+    # two envs stepping together: 240 steps of the run are 120 of each env
+    _monitor_csv(tmp_path / "1.monitor.csv", columns, [[-100, 100, 1.5, 0], [-30, 30, 2.5, 1]])
+    assert trim_monitors(tmp_path, 240) == 1
+    assert read_monitor_episodes(tmp_path)["length"].tolist() == [50, 100, 70]
+    assert trim_monitors(tmp_path, 0) == 3 and len(read_monitor_episodes(tmp_path)["length"]) == 0
 
 
 def test_an_episode_that_succeeded_once_counts_as_a_success(tmp_path):

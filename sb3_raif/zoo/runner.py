@@ -8,7 +8,9 @@ the replay buffer included), and
 
 * skips a run whose ``done.json`` exists (a finished run),
 * resumes an interrupted run from its newest checkpoint: model, replay buffer and counters, then
-  ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to.
+  ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to,
+  after the rows of the episodes that ended past the checkpoint are cut from it (those steps are
+  trained again, and their episodes would otherwise count twice).
 
 Each checkpoint also writes ``timing.json`` (the training wall time up to it, over all attempts),
 so ``done.json`` has the run's total time when it was resumed (the work after the last checkpoint
@@ -26,7 +28,7 @@ from typing import Any
 
 from sb3_raif.common.atomic import atomic_write_text
 
-__all__ = ["DONE_FILE", "run", "run_dir"]
+__all__ = ["DONE_FILE", "run", "run_dir", "trim_monitors"]
 
 #: Written into a run's folder when it has finished (its budget, wall time, checkpoint resumes).
 DONE_FILE = "done.json"
@@ -57,6 +59,34 @@ def _monitor_keywords(folder: Path, env_id: str, resuming: bool) -> tuple[str, .
                 columns = handle.readline().strip().split(",")
             return tuple(key for key in keys if key in columns)
     return keys if suite_of(env_id) is not None else keys[:1]
+
+
+def trim_monitors(folder: str | Path, steps: int) -> int:
+    """Cut from a run's Monitor CSVs (one per env) the episodes that ended after env step ``steps``
+    of the run, counted over all envs; return how many rows were cut.
+
+    The envs of a VecEnv step together, so with ``n`` CSVs env ``i``'s episodes that end by its own
+    step ``steps // n`` are kept. The episode running at the checkpoint is in no CSV (a resumed run
+    starts new episodes), so the Monitor's steps lag the run's by at most one episode per resume.
+    """
+    paths = sorted(Path(folder).glob("*monitor.csv"))
+    cut = 0
+    for path in paths:
+        lines = path.read_text().splitlines(keepends=True)
+        if len(lines) < 2:  # not even the column names: nothing recorded
+            continue
+        header, rows = lines[:2], lines[2:]
+        ended, keep = 0, 0
+        length = header[1].strip().split(",").index("l")
+        for row in rows:
+            ended += int(row.split(",")[length])
+            if ended > steps // len(paths):
+                break
+            keep += 1
+        if keep < len(rows):
+            atomic_write_text(path, "".join(header + rows[:keep]))
+            cut += len(rows) - keep
+    return cut
 
 
 def _namespace(
@@ -112,6 +142,8 @@ def run(
     conf = str(conf_file or hyperparams_file(algo))
     overrides = dict(hyperparams or {})
     checkpoint = latest_checkpoint(folder, CHECKPOINT_PREFIX, need_replay_buffer=False)
+    if checkpoint is not None:
+        trim_monitors(folder, checkpoint.steps)
     # A resumed run appends to its Monitor CSV instead of starting a new one.
     overrides["monitor_kwargs"] = dict(
         info_keywords=_monitor_keywords(folder, env_id, resuming=checkpoint is not None),
