@@ -280,10 +280,31 @@ def test_critic_loss_formula():
     torch.testing.assert_close(critic_loss, (traj["weight"][:-1] * nll).mean())
 
 
-def test_critic_learns_the_return():
+def test_squared_error_critic_is_eq_9_as_written():
+    torch.manual_seed(0)
+    preset = get_preset(PRESET, critic_loss="mse")
+    wm = WorldModel({"vector": (5,)}, A, preset)
+    beh = Behavior(preset, wm.feat_dim, A)
+    assert beh.critic.net.out.out_features == 1 and beh.critic.slow.out.out_features == 1
+    _, critic_loss, _, traj = beh.losses(wm, start_states(wm), horizon=3)
+    torch.testing.assert_close(traj["value"], torch.zeros_like(traj["value"]))  # zero output layer
+    with torch.no_grad():  # a fast critic away from the slow one: the regulariser has a gap to close
+        beh.critic.net.out.bias.fill_(0.5)
+    _, critic_loss, _, traj = beh.losses(wm, start_states(wm), horizon=3)
+    value, slow = traj["value"][:-1], beh.critic.slow_dist(traj["feat"][:-1]).mean()
+    assert torch.all(slow == 0.0) and torch.allclose(value, torch.full_like(value, 0.5))
+    squared = 0.5 * (value - traj["return"]) ** 2 + preset.critic_slow_reg * 0.5 * (value - slow) ** 2
+    torch.testing.assert_close(critic_loss, (traj["weight"][:-1] * squared).mean())
+    critic_loss.backward()
+    assert all(g is not None for g in grads(beh.critic.net).values())
+    assert all(g is None for g in grads(beh.actor).values()) and all(g is None for g in grads(wm).values())
+
+
+@pytest.mark.parametrize("critic_loss", ["twohot", "mse"])
+def test_critic_learns_the_return(critic_loss):
     # gamma = 0: the return is the objective itself (1.0), only start states have weight.
     torch.manual_seed(0)
-    preset = get_preset(PRESET, critic_slow_reg=0.0)
+    preset = get_preset(PRESET, critic_slow_reg=0.0, critic_loss=critic_loss)
     wm = WorldModel({"vector": (5,)}, A, preset)
     beh = Behavior(preset, wm.feat_dim, A, gamma=0.0)
     start = start_states(wm, n=8)

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from sb3_raif.common.distributions import (
     BoundedTanhNormal,
     OneHotDist,
+    SquaredErrorDist,
     TwoHotDist,
     kl_categorical,
     make_bins,
@@ -129,6 +130,18 @@ def test_twohot_dist_fits_target_by_gradient_descent():
 def test_twohot_dist_rejects_wrong_bins():
     with pytest.raises(ValueError):
         TwoHotDist(torch.zeros(2, 5), make_bins(num_bins=7))
+
+
+def test_squared_error_dist_is_a_unit_gaussian_up_to_its_constant():
+    value = torch.tensor([0.0, -3.0, 250.0])
+    dist = SquaredErrorDist(value)
+    assert torch.equal(dist.mean(), value) and torch.equal(dist.mode(), value)
+    y = torch.tensor([2.0, -3.0, 240.0])
+    torch.testing.assert_close(dist.log_prob(y), torch.tensor([-2.0, 0.0, -50.0]))
+    normal = torch.distributions.Normal(value, 1.0)
+    torch.testing.assert_close(
+        dist.log_prob(y) - normal.log_prob(y), torch.full((3,), 0.5 * math.log(2 * math.pi))
+    )
 
 
 # ---------------------------------------------------------------------------- one-hot / unimix

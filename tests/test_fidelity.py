@@ -101,6 +101,11 @@ def test_unknown_actor_dist_is_refused():
         DEBUG.replace(actor_dist="beta")
 
 
+def test_unknown_critic_loss_is_refused():
+    with pytest.raises(ValueError, match=r"critic_loss must be one of \('twohot', 'mse'\)"):
+        DEBUG.replace(critic_loss="huber")
+
+
 # ------------------------------------------------------------------ CRSPP's KL term (eq. 5)
 def _crspp_kl_term(average: str, positive_steps: int) -> float:
     # Free bits far above any KL: every step's balanced KL is exactly 0.5 * 100 + 0.1 * 100 = 60.
@@ -228,7 +233,15 @@ def test_a_model_saved_before_these_fields_keeps_its_training_semantics():
 
     current = get_preset("tiny")
     state = dict(current.__dict__)
-    for key in ("actor_dist", "crspp_kl_average", "ig_scale", "ig_min_std", "ig_max_std", "ig_debias"):
+    for key in (
+        "actor_dist",
+        "crspp_kl_average",
+        "ig_scale",
+        "ig_min_std",
+        "ig_max_std",
+        "ig_debias",
+        "critic_loss",
+    ):
         state.pop(key)
     state["discount"], state["return_lambda"] = state.pop("gamma"), state.pop("gae_lambda")
     state.update(model_lr=1e-4, train_ratio=64.0)  # fields that nothing read
@@ -237,8 +250,25 @@ def test_a_model_saved_before_these_fields_keeps_its_training_semantics():
     assert (old.actor_dist, old.crspp_kl_average, old.info_gain_scale) == ("tanh_normal", "positive", 1.0)
     assert old.image_loss_scale == 4.0 and old.gamma == current.gamma and old.gae_lambda == 0.95
     assert (old.ig_min_std, old.ig_max_std, old.ig_debias) == (0.1, 1.0, True)
+    assert old.critic_loss == "twohot", "the critic every model before the option was trained with"
     assert not hasattr(old, "model_lr")
     assert pickle.loads(pickle.dumps(current)) == current, "a current preset round-trips unchanged"
+
+
+def test_the_papers_critic_trains_saves_and_loads(tmp_path):
+    model = RAIF(
+        "MultiCamPolicy", ENV_ID, preset="debug", learning_starts=64, train_ratio=32, buffer_size=1000,
+        seed=0, policy_kwargs={"critic_loss": "mse"},
+    )  # fmt: skip
+    model.learn(100)
+    critic = model.policy.behavior.critic
+    assert model._n_updates_done > 0 and critic.net.out.out_features == 1
+    assert critic.net.out.weight.abs().sum() > 0, "trained away from its zero output layer"
+    model.save(tmp_path / "m")
+    loaded = RAIF.load(tmp_path / "m")
+    assert loaded.policy.preset.critic_loss == "mse"
+    for fast, restored in zip(critic.net.parameters(), loaded.policy.behavior.critic.net.parameters()):
+        torch.testing.assert_close(fast, restored)
 
 
 def test_a_loaded_model_rebuilds_from_its_saved_preset(tmp_path, monkeypatch):

@@ -28,6 +28,7 @@ __all__ = [
     "BoundedNormal",
     "BoundedTanhNormal",
     "OneHotDist",
+    "SquaredErrorDist",
     "TwoHotDist",
     "kl_categorical",
     "make_bins",
@@ -156,6 +157,32 @@ class TwoHotDist:
         """
         target = twohot_encode(y, self.bins)
         return (target * torch.log_softmax(self.logits, dim=-1)).sum(-1)
+
+
+class SquaredErrorDist:
+    """A real-valued prediction scored by squared error (the paper's value loss, eq. 9).
+
+    ``log_prob(y) = -(y - value)^2 / 2``: a unit-variance Gaussian's log-density up to its
+    constant, so ``-log_prob`` is the squared error and the critic's loss keeps one form for both
+    heads. Its ``mean`` and ``mode`` are the value itself.
+
+    :param value: ``(...)`` predictions in raw (not symlog) units.
+    """
+
+    def __init__(self, value: torch.Tensor) -> None:
+        self.value = value
+
+    def mean(self) -> torch.Tensor:
+        """The prediction, shape ``(...)``."""
+        return self.value
+
+    def mode(self) -> torch.Tensor:
+        """Same as :meth:`mean`."""
+        return self.value
+
+    def log_prob(self, y: torch.Tensor) -> torch.Tensor:
+        """``-(y - value)^2 / 2``; callers apply stop-gradient to targets themselves."""
+        return -0.5 * (y - self.value).square()
 
 
 # ----------------------------------------------------------------------------------------------

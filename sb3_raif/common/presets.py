@@ -102,6 +102,11 @@ class Preset:
     :param actor_max_std: upper std bound of the actor (1.0).
     :param actor_entropy: eta, weight of the policy entropy ``H[pi]`` (3e-4).
     :param state_entropy: zeta, weight of the world-model entropy ``H[p(s_t+1 | s_t, a_t)]`` (3e-4).
+    :param critic_loss: the critic's output and loss: ``"twohot"`` (default: the authors' code and
+        DreamerV3, a two-hot distribution over ``reward_bins`` symlog bins, scored by its negative
+        log-likelihood) or ``"mse"`` (the paper's eq. 9 as written: one value, scored by squared
+        error); both regularised towards the slow critic. ``docs/raif.md`` has why the default
+        is the authors' and what the paper's form measured.
     :param critic_ema: mix of the slow critic EMA per update (0.02).
     :param critic_slow_reg: weight of the critic's regulariser towards the slow critic (1.0).
     :param return_decay: decay of the PEMA return normaliser (0.99).
@@ -183,6 +188,7 @@ class Preset:
     actor_max_std: float = 1.0
     actor_entropy: float = 3e-4
     state_entropy: float = 3e-4
+    critic_loss: str = "twohot"
     critic_ema: float = 0.02
     critic_slow_reg: float = 1.0
     return_decay: float = 0.99
@@ -252,6 +258,7 @@ class Preset:
             "actor_dist": ("normal", "tanh_normal"),
             "crspp_kl_average": ("batch", "positive"),
             "crspp_target": ("sample", "expected", "mode"),
+            "critic_loss": ("twohot", "mse"),
         }
         for key, allowed in choices.items():
             if getattr(self, key) not in allowed:

@@ -40,7 +40,14 @@ from typing import Any
 import torch
 from torch import nn
 
-from sb3_raif.common.distributions import BoundedNormal, BoundedTanhNormal, OneHotDist, TwoHotDist, make_bins
+from sb3_raif.common.distributions import (
+    BoundedNormal,
+    BoundedTanhNormal,
+    OneHotDist,
+    SquaredErrorDist,
+    TwoHotDist,
+    make_bins,
+)
 from sb3_raif.common.networks import MLP, CompiledMethods, frozen
 from sb3_raif.common.normalization import ReturnNormalizer
 from sb3_raif.common.presets import Preset, get_preset
@@ -95,13 +102,17 @@ class Actor(nn.Module):
 
 
 class Critic(nn.Module):
-    """Value ``f_chi(v | s)``: MLP -> two-hot over symlog bins, with a slow EMA copy (DreamerV3).
+    """Value ``f_chi(v | s)``: an MLP with a slow EMA copy (DreamerV3), read out as
+    ``preset.critic_loss`` says: ``"twohot"`` (the authors' code and DreamerV3: a two-hot
+    distribution over symlog bins, :class:`TwoHotDist`) or ``"mse"`` (the paper's eq. 9: one value,
+    scored by squared error, :class:`SquaredErrorDist`).
 
     The output layer starts at zero (every value 0). ``self.slow`` is a frozen copy of ``self.net``
     updated by :meth:`update_slow`; the critic loss regularises towards its prediction.
 
     :param feat_dim: model feature size.
-    :param preset: ``head_layers``, ``head_units``, ``reward_bins``, ``bins_low/high``, ``critic_ema``.
+    :param preset: ``head_layers``, ``head_units``, ``critic_loss``, ``reward_bins``,
+        ``bins_low/high``, ``critic_ema``.
     """
 
     bins: torch.Tensor
@@ -109,11 +120,12 @@ class Critic(nn.Module):
     def __init__(self, feat_dim: int, preset: Preset) -> None:
         super().__init__()
         self.mix = preset.critic_ema
+        self.two_hot = preset.critic_loss == "twohot"
         self.net = MLP(
             feat_dim,
             preset.head_layers,
             preset.head_units,
-            preset.reward_bins,
+            preset.reward_bins if self.two_hot else 1,
             True,
             norm_eps=preset.norm_eps,
         )
@@ -122,14 +134,17 @@ class Critic(nn.Module):
             "bins", make_bins(preset.reward_bins, preset.bins_low, preset.bins_high), persistent=False
         )
 
-    def forward(self, feat: torch.Tensor) -> TwoHotDist:
-        """:param feat: ``(..., F)``. :return: value distribution, ``.mean()`` is ``(...)``."""
-        return TwoHotDist(self.net(feat), self.bins)
+    def _dist(self, out: torch.Tensor) -> TwoHotDist | SquaredErrorDist:
+        return TwoHotDist(out, self.bins) if self.two_hot else SquaredErrorDist(out.squeeze(-1))
 
-    def slow_dist(self, feat: torch.Tensor) -> TwoHotDist:
+    def forward(self, feat: torch.Tensor) -> TwoHotDist | SquaredErrorDist:
+        """:param feat: ``(..., F)``. :return: value distribution, ``.mean()`` is ``(...)``."""
+        return self._dist(self.net(feat))
+
+    def slow_dist(self, feat: torch.Tensor) -> TwoHotDist | SquaredErrorDist:
         """Value distribution of the slow copy (no gradients)."""
         with torch.no_grad():
-            return TwoHotDist(self.slow(feat), self.bins)
+            return self._dist(self.slow(feat))
 
     def trainable_parameters(self) -> Iterator[nn.Parameter]:
         """Parameters of the fast critic only (give these to the critic optimiser)."""
@@ -294,7 +309,9 @@ class Behavior(CompiledMethods, nn.Module):
         return adv, prior_entropy, (weight[:-1] * actor_terms).mean()
 
     def _critic_loss(self, feat: torch.Tensor, ret: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
-        """Eq. 9 with DreamerV3's two-hot loss and slow-critic regulariser."""
+        """Eq. 9 with DreamerV3's slow-critic regulariser: the two-hot NLL (default, the authors'
+        code) or, with ``critic_loss="mse"``, the paper's squared error, on the return and towards
+        the slow critic's value."""
         state_feat = feat[:-1].detach()
         dist = self.critic(state_feat)
         slow_mean = self.critic.slow_dist(state_feat).mean()

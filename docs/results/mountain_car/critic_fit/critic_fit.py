@@ -1,0 +1,102 @@
+"""How fast can a fresh critic fit a trained agent's lambda-returns? The two-hot critic (the authors'
+code) beside the paper's squared-error critic (eq. 9), at several learning rates.
+
+    python docs/results/mountain_car/critic_fit/critic_fit.py MODEL.zip BUFFER.pkl > critic_fit.md
+
+The agent's own updates are replayed without optimiser steps (``objective_terms``' replay) to get
+the imagined states and lambda-returns of three batches. A fresh critic of each kind is trained on
+the first two, alternately, with the agent's critic settings (Adam epsilon, gradient clip, slow
+critic EMA and regulariser) and judged on the third: the lambda-returns are fixed here, so this
+measures how many updates the critic needs to follow its targets, not the whole loop.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import torch as th
+
+import sb3_raif  # noqa: F401  (env ids)
+from sb3_raif import RAIF
+from sb3_raif.raif.behavior import Critic
+from sb3_raif.raif.objective_terms import _rollout_terms
+
+STEPS = (0, 100, 200, 400, 600)
+RUNS = [("twohot", 3e-5), ("twohot", 3e-4), ("twohot", 1e-3), ("mse", 3e-5), ("mse", 3e-4), ("mse", 1e-3)]
+
+
+def imagined_batches(model: RAIF, count: int) -> list[dict[str, th.Tensor]]:
+    """``feat`` (H, N, F) of the start and imagined states, their ``return`` and ``weight`` (H, N)."""
+    behavior = model.policy.behavior
+    captured: list[dict[str, th.Tensor]] = []
+    losses = behavior.losses
+
+    def keep(*args, **kwargs):
+        out = losses(*args, **kwargs)
+        traj = out[3]
+        captured.append({"feat": traj["feat"][:-1], "return": traj["return"], "weight": traj["weight"][:-1]})
+        return out
+
+    behavior.losses = keep
+    with th.no_grad():
+        for update in range(count):
+            _rollout_terms(model, update)
+    behavior.losses = losses
+    return captured
+
+
+def fit(
+    model: RAIF, batches: list[dict[str, th.Tensor]], kind: str, lr: float
+) -> list[tuple[float, float, float]]:
+    """(mean value, RMSE, correlation) on the held-out batch at each of ``STEPS``."""
+    preset = model.policy.preset.replace(critic_loss=kind)
+    th.manual_seed(0)
+    critic = Critic(batches[0]["feat"].shape[-1], preset)
+    params = list(critic.trainable_parameters())
+    optimizer = th.optim.Adam(params, lr=lr, eps=preset.critic_eps)
+    held_out, rows = batches[-1], []
+    for step in range(STEPS[-1] + 1):
+        if step in STEPS:
+            with th.no_grad():
+                value, target = critic(held_out["feat"]).mean().flatten(), held_out["return"].flatten()
+                rmse = float((value - target).square().mean().sqrt())
+                corr = float(th.corrcoef(th.stack([value, target]))[0, 1]) if value.std() > 0 else 0.0
+                rows.append((float(value.mean()), rmse, corr))
+        batch = batches[step % (len(batches) - 1)]
+        dist = critic(batch["feat"])
+        slow = critic.slow_dist(batch["feat"]).mean()
+        terms = -dist.log_prob(batch["return"]) - preset.critic_slow_reg * dist.log_prob(slow)
+        loss = (batch["weight"] * terms).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        th.nn.utils.clip_grad_norm_(params, preset.critic_clip)
+        optimizer.step()
+        critic.update_slow()
+    return rows
+
+
+def main(model_path: str, buffer_path: str) -> None:
+    th.set_num_threads(1)
+    model = RAIF.load(model_path, device="cpu")
+    model.load_replay_buffer(buffer_path)
+    model.policy.set_training_mode(False)
+    batches = imagined_batches(model, 3)
+    target = batches[-1]["return"]
+    with th.no_grad():
+        own = float(model.policy.behavior.critic(batches[-1]["feat"]).mean().mean())
+    print(f"Held-out lambda-returns: mean {float(target.mean()):.2f}, std {float(target.std()):.2f} "
+          f"({target.numel()} imagined states); the agent's own critic there: "
+          f"{own:.2f}.\n")  # fmt: skip
+    print("| critic | lr | " + " | ".join(f"{s} updates" for s in STEPS[1:]) + " |")
+    print("|---|---|" + "---|" * (len(STEPS) - 1))
+    for kind, lr in RUNS:
+        rows = fit(model, batches, kind, lr)
+        cells = [f"{mean:+.2f} / {rmse:.2f} / {corr:.2f}" for mean, rmse, corr in rows[1:]]
+        print(f"| {kind} | {lr:g} | " + " | ".join(cells) + " |", flush=True)
+    print("\nEach cell: the fresh critic's mean value / RMSE / correlation with the held-out returns.")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit(__doc__)
+    main(sys.argv[1], sys.argv[2])

@@ -1,0 +1,28 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - buffer_size
+    - 100000
+  - - ent_coef
+    - auto
+  - - gamma
+    - 0.99
+  - - gradient_steps
+    - 1
+  - - learning_rate
+    - 0.0003
+  - - learning_starts
+    - 1000
+  - - monitor_kwargs
+    - info_keywords: !!python/tuple
+      - is_success
+      - episode_success
+      override_existing: true
+  - - n_timesteps
+    - 1000000.0
+  - - policy
+    - CnnPolicy
+  - - tau
+    - 0.005
+  - - train_freq
+    - 4
