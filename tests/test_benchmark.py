@@ -175,6 +175,12 @@ def test_a_resume_cuts_the_episodes_that_ended_after_its_checkpoint(tmp_path):
     assert read_monitor_episodes(tmp_path)["env_steps"].tolist() == [50, 120]
     assert trim_monitors(tmp_path, 120) == 0, "cutting again changes nothing"
     assert (tmp_path / "0.monitor.csv").read_text().splitlines()[1] == "r,l,t,is_success"
+    # Monitor's rows end with \r\n: the rows kept keep their endings
+    (tmp_path / "0.monitor.csv").write_bytes(b'#{"t_start": 0.0}\r\nr,l,t\r\n-5,5,1.0\r\n-9,9,2.0\r\n')
+    assert trim_monitors(tmp_path, 10) == 1
+    assert (tmp_path / "0.monitor.csv").read_bytes() == b'#{"t_start": 0.0}\r\nr,l,t\r\n-5,5,1.0\r\n'
+    _monitor_csv(tmp_path / "0.monitor.csv", columns, rows)
+    trim_monitors(tmp_path, 120)
     # two envs stepping together: 240 steps of the run are 120 of each env
     _monitor_csv(tmp_path / "1.monitor.csv", columns, [[-100, 100, 1.5, 0], [-30, 30, 2.5, 1]])
     assert trim_monitors(tmp_path, 240) == 1

@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from sb3_raif.common.atomic import atomic_write_text
+from sb3_raif.common.atomic import atomic_path, atomic_write_text
 
 __all__ = ["DONE_FILE", "run", "run_dir", "trim_monitors"]
 
@@ -72,19 +72,21 @@ def trim_monitors(folder: str | Path, steps: int) -> int:
     paths = sorted(Path(folder).glob("*monitor.csv"))
     cut = 0
     for path in paths:
-        lines = path.read_text().splitlines(keepends=True)
+        # bytes, so the rows kept keep their line endings (Monitor's csv writer ends rows with \r\n)
+        lines = path.read_bytes().splitlines(keepends=True)
         if len(lines) < 2:  # not even the column names: nothing recorded
             continue
         header, rows = lines[:2], lines[2:]
         ended, keep = 0, 0
-        length = header[1].strip().split(",").index("l")
+        length = header[1].decode().strip().split(",").index("l")
         for row in rows:
-            ended += int(row.split(",")[length])
+            ended += int(row.decode().split(",")[length])
             if ended > steps // len(paths):
                 break
             keep += 1
         if keep < len(rows):
-            atomic_write_text(path, "".join(header + rows[:keep]))
+            with atomic_path(path) as tmp:
+                tmp.write_bytes(b"".join(header + rows[:keep]))
             cut += len(rows) - keep
     return cut
 
