@@ -5,9 +5,10 @@ code) beside the paper's squared-error critic (eq. 9), at several learning rates
 
 The agent's own updates are replayed without optimiser steps (``objective_terms``' replay) to get
 the imagined states and lambda-returns of three batches. A fresh critic of each kind is trained on
-the first two, alternately, with the agent's critic settings (Adam epsilon, gradient clip, slow
-critic EMA and regulariser) and judged on the third: the lambda-returns are fixed here, so this
-measures how many updates the critic needs to follow its targets, not the whole loop.
+the first two, alternately, with the agent's own critic loss (``Behavior._critic_loss``: eq. 9 and
+the slow-critic regulariser) and settings (Adam epsilon, gradient clip, slow critic EMA), and judged
+on the third: the lambda-returns are fixed here, so this measures how many updates the critic needs
+to follow its targets, not the whole loop.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import torch as th
 
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
-from sb3_raif.raif.behavior import Critic
+from sb3_raif.raif.behavior import Behavior
 from sb3_raif.raif.objective_terms import _rollout_terms
 
 STEPS = (0, 100, 200, 400, 600)
@@ -26,7 +27,8 @@ RUNS = [("twohot", 3e-5), ("twohot", 3e-4), ("twohot", 1e-3), ("mse", 3e-5), ("m
 
 
 def imagined_batches(model: RAIF, count: int) -> list[dict[str, th.Tensor]]:
-    """``feat`` (H, N, F) of the start and imagined states, their ``return`` and ``weight`` (H, N)."""
+    """``feat`` (H+1, N, F) of the start and imagined states, their ``return`` (H, N) and ``weight``
+    (H+1, N), as ``Behavior.losses`` has them."""
     behavior = model.policy.behavior
     captured: list[dict[str, th.Tensor]] = []
     losses = behavior.losses
@@ -34,7 +36,7 @@ def imagined_batches(model: RAIF, count: int) -> list[dict[str, th.Tensor]]:
     def keep(*args, **kwargs):
         out = losses(*args, **kwargs)
         traj = out[3]
-        captured.append({"feat": traj["feat"][:-1], "return": traj["return"], "weight": traj["weight"][:-1]})
+        captured.append({"feat": traj["feat"], "return": traj["return"], "weight": traj["weight"]})
         return out
 
     behavior.losses = keep
@@ -51,27 +53,25 @@ def fit(
     """(mean value, RMSE, correlation) on the held-out batch at each of ``STEPS``."""
     preset = model.policy.preset.replace(critic_loss=kind)
     th.manual_seed(0)
-    critic = Critic(batches[0]["feat"].shape[-1], preset)
-    params = list(critic.trainable_parameters())
+    behavior = Behavior(preset, batches[0]["feat"].shape[-1], model.policy.action_dim)
+    params = list(behavior.critic_parameters())
     optimizer = th.optim.Adam(params, lr=lr, eps=preset.critic_eps)
     held_out, rows = batches[-1], []
     for step in range(STEPS[-1] + 1):
         if step in STEPS:
             with th.no_grad():
-                value, target = critic(held_out["feat"]).mean().flatten(), held_out["return"].flatten()
+                value = behavior.critic(held_out["feat"][:-1]).mean().flatten()
+                target = held_out["return"].flatten()
                 rmse = float((value - target).square().mean().sqrt())
                 corr = float(th.corrcoef(th.stack([value, target]))[0, 1]) if value.std() > 0 else 0.0
                 rows.append((float(value.mean()), rmse, corr))
         batch = batches[step % (len(batches) - 1)]
-        dist = critic(batch["feat"])
-        slow = critic.slow_dist(batch["feat"]).mean()
-        terms = -dist.log_prob(batch["return"]) - preset.critic_slow_reg * dist.log_prob(slow)
-        loss = (batch["weight"] * terms).mean()
+        loss = behavior._critic_loss(batch["feat"], batch["return"], batch["weight"])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         th.nn.utils.clip_grad_norm_(params, preset.critic_clip)
         optimizer.step()
-        critic.update_slow()
+        behavior.update_slow()
     return rows
 
 
@@ -83,7 +83,7 @@ def main(model_path: str, buffer_path: str) -> None:
     batches = imagined_batches(model, 3)
     target = batches[-1]["return"]
     with th.no_grad():
-        own = float(model.policy.behavior.critic(batches[-1]["feat"]).mean().mean())
+        own = float(model.policy.behavior.critic(batches[-1]["feat"][:-1]).mean().mean())
     print(f"Held-out lambda-returns: mean {float(target.mean()):.2f}, std {float(target.std()):.2f} "
           f"({target.numel()} imagined states); the agent's own critic there: "
           f"{own:.2f}.\n")  # fmt: skip
