@@ -45,6 +45,33 @@ def test_predict_with_state_and_episode_start():
     np.testing.assert_allclose(action3, action, rtol=1e-5, atol=1e-6)
 
 
+def _latents_and_actions(model, obs, draws=8):
+    """The latent and the action of ``draws`` sampled predicts from the same first observation."""
+    out = [model.predict(obs, deterministic=False) for _ in range(draws)]
+    return np.stack([s.stoch[0] for _, s in out]), np.stack([a for a, _ in out])
+
+
+def test_acting_latent_mode_samples_the_action_on_the_posterior_mode(tmp_path):
+    obs, _ = gym.make(ENV_ID).reset(seed=0)
+    th.manual_seed(0)
+    sampled_latents, _ = _latents_and_actions(make_model(), obs)
+    # The untrained posterior is spread out: its draws differ from step to step.
+    assert not all(np.array_equal(sampled_latents[0], z) for z in sampled_latents[1:])
+    model = make_model(policy_kwargs=dict(acting_latent="mode"))
+    latents, actions = _latents_and_actions(model, obs)
+    _, mode_state = model.predict(obs, deterministic=True)
+    assert all(np.array_equal(z, mode_state.stoch[0]) for z in latents)
+    assert len(np.unique(actions)) > 1  # the action is still drawn
+    path = tmp_path / "raif.zip"
+    model.save(path)
+    assert RAIF.load(path).policy.acting_latent == "mode"
+
+
+def test_acting_latent_names_the_choices():
+    with pytest.raises(ValueError, match=r"acting_latent must be one of \('sample', 'mode'\), got 'argmax'"):
+        make_model(policy_kwargs=dict(acting_latent="argmax"))
+
+
 def test_save_load_round_trip_keeps_deterministic_actions(tmp_path):
     model = make_model()
     model.learn(100)

@@ -40,6 +40,9 @@ from sb3_raif.raif.world_model import (
 #: rho < 0 step); every other loss, term or gradient norm must be finite for an update to be taken.
 NOT_MEASURED = frozenset({"crspp/similarity_pos", "crspp/similarity_neg", "crspp/kl_raw"})
 
+#: What the actor is fed when acting with samples (``RAIFPolicy(acting_latent=...)``).
+ACTING_LATENTS = ("sample", "mode")
+
 
 def nonfinite_terms(metrics: dict[str, float]) -> list[str]:
     """Names of the non-finite losses, terms and gradient norms among an update's ``metrics``."""
@@ -84,6 +87,12 @@ class RAIFPolicy(BasePolicy):
         imagination rollout, the behaviour losses and, with ``fused_kernels``, the
         information-gain chunk kernels (the first update compiles for minutes with an empty
         Inductor cache; needs a C++ compiler on CPU). Acting stays eager
+    :param acting_latent: what ``predict(deterministic=False)`` (and so training's data collection)
+        feeds the actor: ``"sample"`` draws the posterior latent ``s_t ~ q(s_t | h_t, o_t)`` at each
+        step (the authors' code and DreamerV3); ``"mode"`` takes its most likely value and keeps
+        the sampled action, so exploration comes from the actor alone
+        (``docs/results/mountain_car/acting_mode/notes.md`` has why). ``deterministic=True`` takes both
+        modes either way
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -101,6 +110,7 @@ class RAIFPolicy(BasePolicy):
         precision: str = "auto",
         fused_kernels: bool = True,
         compile_networks: bool = False,
+        acting_latent: str = "sample",
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **preset_overrides: Any,
@@ -119,6 +129,9 @@ class RAIFPolicy(BasePolicy):
             squash_output=True,
         )
         self._check_observation_space(observation_space)
+        if acting_latent not in ACTING_LATENTS:
+            raise ValueError(f"acting_latent must be one of {ACTING_LATENTS}, got {acting_latent!r}")
+        self.acting_latent = acting_latent
         self.preset = get_preset(preset, **preset_overrides)
         self.use_crspp, self.use_ig, self.use_actor_refresh = use_crspp, use_ig, use_actor_refresh
         resolve_precision(precision, th.device("cpu"))  # validates the name now; resolved per device later
@@ -196,6 +209,7 @@ class RAIFPolicy(BasePolicy):
             precision=self.precision,
             fused_kernels=self.fused_kernels,
             compile_networks=self.compile_networks,
+            acting_latent=self.acting_latent,
         )
         return data
 
@@ -415,7 +429,8 @@ class RAIFPolicy(BasePolicy):
         :param obs: a batch of observations as tensors (images uint8 CHW)
         :param state: the state returned by the previous call (or :meth:`initial_state`)
         :param episode_start: ``(n,)`` bool, the observation starts a new episode (state is reset)
-        :param deterministic: posterior mode and actor mode instead of samples
+        :param deterministic: posterior mode and actor mode instead of samples (with
+            ``acting_latent="mode"`` the posterior's mode either way)
         :return: actions in ``[-1, 1]`` and the new state
         """
         device = self.device
@@ -428,7 +443,8 @@ class RAIFPolicy(BasePolicy):
         # The reset (and the initial state it computes) only runs when some env starts an episode.
         is_first = th.as_tensor(starts, device=device) if starts.any() else None
         embed = self.world_model.encode_obs(obs)
-        post = self.world_model.rssm.posterior_step(prev, prev_action, embed, is_first, not deterministic)
+        sample_latent = not deterministic and self.acting_latent == "sample"
+        post = self.world_model.rssm.posterior_step(prev, prev_action, embed, is_first, sample_latent)
         feat = self.world_model.rssm.get_feat(post)
         action = self.behavior.actor.act(feat, deterministic)  # in [-1, 1], as the env gets it
         new_state = RAIFState(

@@ -258,7 +258,7 @@ class RAIF(OffPolicyAlgorithm):
             raise ValueError(
                 f"unknown policy_kwargs {unknown}; accepted: the preset fields "
                 f"({', '.join(sorted(_PRESET_FIELDS - set(_CONSTRUCTOR_FIELDS)))}) and the policy "
-                "arguments optimizer_class, optimizer_kwargs"
+                f"arguments ({', '.join(sorted(accepted - set(_PRESET_FIELDS)))})"
             )
 
     def _check_sequence_length(self) -> None:
