@@ -72,7 +72,6 @@ def spread(model: RAIF, seed: int) -> dict[str, np.ndarray]:
         post, _ = rssm.observe(embed, action[None], is_first[None], sample=False)
         dist = OneHotDist(post["logits"][0], rssm.unimix)
         largest = dist.probs.max(-1).values
-        entropy = -(dist.probs * dist.probs.log()).sum((-2, -1))
         deter = post["deter"][0]
         mode_push = actor(rssm.get_feat({"deter": deter, "stoch": post["stoch"][0]})).mode()[:, 0] > 0
         flips = []
@@ -80,7 +79,7 @@ def spread(model: RAIF, seed: int) -> dict[str, np.ndarray]:
             drawn = {"deter": deter, "stoch": dist.sample()}
             flips.append((actor(rssm.get_feat(drawn)).mode()[:, 0] > 0) != mode_push)
     return {
-        "entropy": entropy.numpy(),
+        "entropy": dist.entropy().numpy(),
         "largest": largest.mean(-1).numpy(),
         "off": (1.0 - largest).sum(-1).numpy(),
         "flip": th.stack(flips).float().mean(0).numpy(),
