@@ -18,7 +18,6 @@ from sb3_raif.zoo.report import first_step_reaching
 
 HERE = Path(__file__).resolve().parent
 BUDGET = 10_000
-SEEDS = (0, 1, 2, 3)
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
 #: (row label, log folders relative to this one); a seed found in two folders of one row is two runs.
@@ -58,21 +57,24 @@ def _raif_runs(folder: Path) -> list:
 
 
 def table() -> str:
-    lines = [
-        "| setting | " + " | ".join(f"seed {s}" for s in SEEDS) + " | runs meeting the goal |",
-        "|---|" + "---|" * len(SEEDS) + "---|",
-    ]
+    rows: list[tuple[str, dict[int, list[str]], int, int]] = []
     for label, folders in SETTINGS:
-        cells: dict[int, list[str]] = {s: [] for s in SEEDS}
+        cells: dict[int, list[str]] = {}
         met = total = 0
         for name in folders:
             for run in sorted(_raif_runs(HERE / name), key=lambda r: r.seed):
                 text, ok = _cell(read_monitor_episodes(run.path))
                 cells.setdefault(run.seed, []).append(text)
                 met, total = met + ok, total + 1
-        if total == 0:
-            continue
-        row = [" / ".join(cells[s]) if cells[s] else "" for s in SEEDS]
+        if total:
+            rows.append((label, cells, met, total))
+    seeds = sorted({seed for _, cells, _, _ in rows for seed in cells})  # a column for every seed run
+    lines = [
+        "| setting | " + " | ".join(f"seed {s}" for s in seeds) + " | runs meeting the goal |",
+        "|---|" + "---|" * len(seeds) + "---|",
+    ]
+    for label, cells, met, total in rows:
+        row = [" / ".join(cells.get(s, [])) for s in seeds]
         lines.append(f"| {label} | " + " | ".join(row) + f" | {met} of {total} |")
     return "\n".join(lines)
 
