@@ -9,7 +9,13 @@ import sb3_raif  # noqa: F401
 from sb3_raif.benchmark import main as benchmark_main
 from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
-from sb3_raif.zoo.report import first_step_reaching, format_table2, load_paper_table, write_report
+from sb3_raif.zoo.report import (
+    episodes_until,
+    first_step_reaching,
+    format_table2,
+    load_paper_table,
+    write_report,
+)
 from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir, trim_monitors
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
@@ -235,6 +241,14 @@ def test_first_step_reaching_needs_a_full_window():
     assert first_step_reaching(episodes, 0.9, 100) == 1400.0
     assert first_step_reaching({"success": success[:99], "env_steps": np.arange(99)}, 0.9, 100) is None
     assert first_step_reaching({"success": np.zeros(200, bool), "env_steps": np.arange(200)}, 0.9) is None
+
+
+def test_episodes_until_keeps_the_episodes_that_ended_by_the_budget():
+    episodes = {"success": np.array([0, 1, 1, 0], bool), "env_steps": np.array([90, 200, 201, 350])}
+    cut = episodes_until(episodes, 200)  # an episode ending exactly at the budget counts
+    assert cut["env_steps"].tolist() == [90, 200] and cut["success"].tolist() == [False, True]
+    assert episodes_until(episodes, None) is episodes
+    assert len(episodes_until(episodes, 50)["success"]) == 0
 
 
 def test_the_mean_curve_holds_a_seed_that_ended_earlier_at_its_last_value():

@@ -122,8 +122,9 @@ def _seed_metrics(run: ZooRun, episodes: dict[str, np.ndarray], window: int) -> 
     }
 
 
-def _cut(episodes: dict[str, np.ndarray], until_step: int | None) -> dict[str, np.ndarray]:
-    """The episodes that ended by ``until_step`` env steps (all when it is None)."""
+def episodes_until(episodes: dict[str, np.ndarray], until_step: int | None) -> dict[str, np.ndarray]:
+    """The episodes that ended by ``until_step`` env steps (all when it is None): a run as it stood
+    at that budget, for runs that went on past it."""
     if until_step is None:
         return episodes
     keep = episodes["env_steps"] <= until_step
@@ -132,7 +133,7 @@ def _cut(episodes: dict[str, np.ndarray], until_step: int | None) -> dict[str, n
 
 def _episodes(run: ZooRun, until_step: int | None) -> dict[str, np.ndarray]:
     """The run's episodes, only those that ended by ``until_step`` env steps when it is given."""
-    return _cut(read_monitor_episodes(run.path), until_step)
+    return episodes_until(read_monitor_episodes(run.path), until_step)
 
 
 def summarize_runs(
@@ -146,7 +147,7 @@ def summarize_runs(
     groups: OrderedDict[str, OrderedDict[str, list[dict]]] = OrderedDict()
     for run in runs:
         everything = read_monitor_episodes(run.path)
-        episodes = _cut(everything, until_step)
+        episodes = episodes_until(everything, until_step)
         if not len(episodes["return"]):
             continue
         metrics = _seed_metrics(run, episodes, window)

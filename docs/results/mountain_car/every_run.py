@@ -14,7 +14,7 @@ from pathlib import Path
 
 from sb3_raif.common.metrics import success_rate
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
-from sb3_raif.zoo.report import first_step_reaching
+from sb3_raif.zoo.report import episodes_until, first_step_reaching
 
 HERE = Path(__file__).resolve().parent
 BUDGET = 10_000
@@ -42,8 +42,7 @@ SETTINGS: list[tuple[str, tuple[str, ...]]] = [
 
 def _cell(episodes: dict) -> tuple[str, bool]:
     """A run's cell at the budget and whether it met the goal (100-episode SR 0.9 by then)."""
-    keep = episodes["env_steps"] <= BUDGET
-    cut = {key: value[keep] for key, value in episodes.items()}
+    cut = episodes_until(episodes, BUDGET)
     first = first_step_reaching(cut, 0.9, 100)
     if first is not None:
         return f"{first:,.0f}", True
