@@ -164,7 +164,7 @@ def test_objective_subtracts_the_scaled_information_gain(ig_scale, factor):
     feat = torch.randn(horizon + 1, n, policy.world_model.feat_dim)
     action = torch.rand(horizon, n, policy.action_dim) * 2 - 1
     traj = {"feat": feat, "action": action, "reward": torch.zeros(horizon, n)}
-    objective = policy._objective_fn(None)
+    objective = policy.objective_fn(None)
     torch.manual_seed(3)
     g = objective(traj)
     torch.manual_seed(3)
@@ -195,7 +195,7 @@ def test_information_gain_scores_the_transition_leaving_each_imagined_state():
 
     policy.info_gain.info_gain = spy
     torch.manual_seed(5)
-    policy._objective_fn(None)({"feat": feat, "action": action, "reward": torch.zeros(horizon, n)})
+    policy.objective_fn(None)({"feat": feat, "action": action, "reward": torch.zeros(horizon, n)})
     torch.manual_seed(5)
     last = policy.behavior.actor(feat[-1]).rsample()
     torch.testing.assert_close(seen["feat"], feat[1:])

@@ -128,7 +128,7 @@ def test_fused_behaviour_losses_match_reference(monkeypatch):
         actor_loss, critic_loss, metrics, _ = policy.behavior.losses(
             policy.world_model,
             {k: flat[k] for k in ("deter", "stoch", "logits")},
-            objective_fn=policy._objective_fn(pref),
+            objective_fn=policy.objective_fn(pref),
             start_cont=samples.cont.reshape(-1),
             frozen_modules=[policy.crspp, policy.info_gain],
         )

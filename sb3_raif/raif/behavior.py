@@ -315,7 +315,7 @@ class Behavior(CompiledMethods, nn.Module):
             return adv, prior_entropy, (weight[:-1] * (actor_terms - state_term)).mean()
         return adv, prior_entropy, (weight[:-1] * actor_terms).mean() - state_term.mean()
 
-    def _critic_loss(self, feat: torch.Tensor, ret: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    def critic_loss(self, feat: torch.Tensor, ret: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
         """Eq. 9 with DreamerV3's slow-critic regulariser: the two-hot NLL (default, the authors'
         code) or, with ``critic_loss="mse"``, the paper's squared error, on the return and towards
         the slow critic's value."""
@@ -406,7 +406,7 @@ class Behavior(CompiledMethods, nn.Module):
                 extra_metrics = dict(extra_mapping)
                 actor_loss = actor_loss + extra_loss
 
-        critic_loss = method("_critic_loss")(feat, ret, weight)
+        critic_loss = method("critic_loss")(feat, ret, weight)
 
         with torch.no_grad():
             raw = {

@@ -64,7 +64,7 @@ def record_episode(
     return Episode(stacked, np.asarray(actions, np.float32).reshape(-1, action_dim), success)
 
 
-def _episode_tensors(model: Any, episode: Episode):
+def episode_tensors(model: Any, episode: Episode):
     """The episode's observations, actions (the buffer's layout: row t holds the action that led
     to ``o_t``, zeros at the reset) and episode-start flags as the model's tensors."""
     policy = model.policy
@@ -86,7 +86,7 @@ def open_loop_strip(
     :param episode: from :func:`record_episode`
     :return: ``(3 * cameras * H * scale, frames * W * scale, 3)`` uint8
     """
-    obs, action, is_first = _episode_tensors(model, episode)
+    obs, action, is_first = episode_tensors(model, episode)
     batch_obs = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
     parts = visualization.open_loop_prediction(
         model.policy, batch_obs, action[None], is_first[None], context=context
@@ -97,7 +97,7 @@ def open_loop_strip(
 
 def preference_alignment(model: Any, episode: Episode) -> dict[str, float]:
     """:func:`sb3_raif.raif.visualization.preference_alignment` over a played episode."""
-    obs, action, is_first = _episode_tensors(model, episode)
+    obs, action, is_first = episode_tensors(model, episode)
     return visualization.preference_alignment(model.policy, obs, action, is_first)
 
 

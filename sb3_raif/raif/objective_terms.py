@@ -17,20 +17,38 @@ returns then see only the ``H`` imagined steps.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch as th
 
 from sb3_raif.raif.world_model import detach_states, flatten_states
 
-__all__ = ["head_fit", "objective_terms", "replay_diagnostics"]
+__all__ = ["Rollout", "head_fit", "objective_terms", "replay_diagnostics", "rollout_terms"]
 
 
-def _rollout_terms(
-    model: Any, update: int
-) -> tuple[dict[str, th.Tensor], th.Tensor, float, dict[str, th.Tensor]]:
-    """The terms of G ``(H, N)``, G itself, the return scale and the heads' predictions beside their
-    targets (flattened) for the batch of update ``update``."""
+class Rollout(NamedTuple):
+    """One replayed update's imagination, as :func:`rollout_terms` returns it."""
+
+    #: each term of G, scaled as it enters G and detached, ``(H, N)``; they add up to ``objective``
+    terms: dict[str, th.Tensor]
+    #: G per imagined step (eq. 7), ``(H, N)``
+    objective: th.Tensor
+    #: the return scale ``S`` of eq. 8-10 after this batch
+    scale: float
+    #: the heads' predictions beside their targets, flattened: ``reward_pred`` / ``reward_target``,
+    #: ``cont_pred`` / ``cont_target``, ``value_pred`` / ``value_target``
+    heads: dict[str, th.Tensor]
+    #: ``Behavior.losses``' trajectory: ``feat`` ``(H+1, N, F)``, ``return`` ``(H, N)``, ``weight``
+    #: ``(H+1, N)``, ``value``, ``action``, ...
+    trajectory: dict[str, th.Tensor]
+
+
+def rollout_terms(model: Any, update: int) -> Rollout:
+    """Replay the batch of update ``update`` as an update does (world-model posterior, CRSPP's
+    posterior, imagination from every start state), without an optimiser step.
+
+    Call it under ``torch.no_grad()``. It moves the agent's return normaliser as an update would;
+    :func:`objective_terms` and :func:`head_fit` keep and restore it."""
     policy = model.policy
     samples, _positive = model._sample_batch(update)
     policy.prepare_world_model()
@@ -51,7 +69,7 @@ def _rollout_terms(
             out["embed"], samples.is_first, post, samples.extras["rho"]
         )
         pref_start = flatten_states(detach_states(pref_post))
-    objective = policy._objective_fn(pref_start)
+    objective = policy.objective_fn(pref_start)
     frozen_modules = [m for m in (policy.crspp, policy.info_gain) if m is not None]
     *_losses, metrics, traj = policy.behavior.losses(
         policy.world_model,
@@ -64,7 +82,7 @@ def _rollout_terms(
     # The critic is trained on every imagined step's lambda-return (eq. 9), so compare them all.
     heads["value_pred"] = traj["value"][:-1].detach().flatten()
     heads["value_target"] = traj["return"].detach().flatten()
-    return terms, traj["objective"].detach(), metrics["behavior/return_scale"], heads
+    return Rollout(terms, traj["objective"].detach(), metrics["behavior/return_scale"], heads, traj)
 
 
 def _replay(model: Any, batches: int) -> tuple[dict[str, th.Tensor], list[float], dict[str, th.Tensor]]:
@@ -92,7 +110,7 @@ def _replay(model: Any, batches: int) -> tuple[dict[str, th.Tensor], list[float]
     try:
         with th.no_grad():
             for update in range(batches):
-                terms, g, scale, fit = _rollout_terms(model, update)
+                terms, g, scale, fit, _ = rollout_terms(model, update)
                 for name, value in {**terms, "G": g}.items():
                     collected.setdefault(name, []).append(value)
                 for name, value in fit.items():

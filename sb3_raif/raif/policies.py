@@ -92,9 +92,8 @@ class RAIFPolicy(BasePolicy):
     :param acting_latent: what ``predict(deterministic=False)`` (and so training's data collection)
         feeds the actor: ``"sample"`` draws the posterior latent ``s_t ~ q(s_t | h_t, o_t)`` at each
         step (the authors' code and DreamerV3); ``"mode"`` takes its most likely value and keeps
-        the sampled action, so exploration comes from the actor alone
-        (``docs/results/mountain_car/acting_mode/notes.md`` has why). ``deterministic=True`` takes both
-        modes either way
+        the sampled action, so exploration comes from the actor alone (the notes page
+        ``docs/notes/plateau.md`` measures both). ``deterministic=True`` takes both modes either way
     :param preference_decoder: also train an auxiliary decoder from ``sg`` of CRSPP's posterior
         features to the observation (the paper's Discussion: it makes the preferred observations
         of Figure 3 clear), on the replayed rows, with an optimiser and gradient clip of its own and
@@ -365,7 +364,7 @@ class RAIFPolicy(BasePolicy):
                 optimizer.step()
         return not self.skipped_terms
 
-    def _objective_fn(self, pref_start: dict[str, th.Tensor] | None):
+    def objective_fn(self, pref_start: dict[str, th.Tensor] | None):
         """G per imagined step (eq. 7): ``r_hat + cos(s, sg(s_hat)) - ig_scale * IG`` with the preset's
         ``g_*`` scales (``ig_scale``: the authors' ``1 / sqrt(stoch)`` by default; which transition
         the IG scores: :meth:`_info_gain_inputs`).
@@ -457,7 +456,7 @@ class RAIFPolicy(BasePolicy):
         normalizer_state = {k: v.clone() for k, v in normalizer.state_dict().items()}
         flat = flatten_states(start_states)
         pref_start = {k[5:]: v for k, v in flat.items() if k.startswith("pref_")} or None
-        objective = self._objective_fn(pref_start)
+        objective = self.objective_fn(pref_start)
         frozen_modules = [m for m in (self.crspp, self.info_gain) if m is not None]
         actor_loss, critic_loss, metrics, traj = self.behavior.losses(
             self.world_model,

@@ -14,7 +14,9 @@ mean probability of each variable's most likely class, the expected number of va
 sets off that class, and how often the actor's mode action on a drawn latent pushes the other way
 than on the mode (sign of ``a``), at the first step and over all steps.
 
-    python docs/results/mountain_car/rerun_seed1/latent_draw.py [--resets N] MODEL.zip [MODEL.zip ...]
+    python experiments/mountain_car/latent_draw.py [--resets N] MODEL.zip [MODEL.zip ...]
+
+The notes page: ``docs/notes/plateau.md``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import torch as th
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
 from sb3_raif.common.distributions import OneHotDist
-from sb3_raif.raif.figures import _episode_tensors, record_episode
+from sb3_raif.raif.figures import episode_tensors, record_episode
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 #: (posterior latent, action): True draws a sample at every step, False takes the mode, "first"
@@ -66,7 +68,7 @@ def spread(model: RAIF, seed: int) -> dict[str, np.ndarray]:
     episode = record_episode(model, gym.make(ENV_ID), deterministic=True, seed=seed)
     policy = model.policy
     rssm, actor = policy.world_model.rssm, policy.behavior.actor
-    obs, action, is_first = _episode_tensors(model, episode)
+    obs, action, is_first = episode_tensors(model, episode)
     with th.no_grad():
         embed = policy.world_model.encode_obs(obs)[None]
         post, _ = rssm.observe(embed, action[None], is_first[None], sample=False)
@@ -113,11 +115,11 @@ def spread_row(path: str, seeds: range) -> str:
     )
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     parser.add_argument("models", nargs="+")
     parser.add_argument("--resets", type=int, default=40)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     seeds = range(20_000, 20_000 + args.resets)
     head = " | ".join(f"latent {NAMES[lat]}, action {NAMES[act]}" for lat, act in COMBINATIONS)
     print(f"Solved of {args.resets} new resets (mean episode length)\n")

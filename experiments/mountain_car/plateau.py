@@ -1,6 +1,8 @@
 """What a plateaued mountain-car agent does, and what its G says where it fails.
 
-    python docs/results/mountain_car/rerun_seed1/plateau.py MODEL.zip > plateau.md
+    python experiments/mountain_car/plateau.py MODEL.zip > plateau.md
+
+The notes page: ``docs/notes/plateau.md``.
 
 1. Episodes from 20 new resets (seeds 20,000-20,019), with the actor's mode and with samples: the
    start position, success, length and how far the car went each way.
@@ -13,7 +15,7 @@
 
 from __future__ import annotations
 
-import sys
+import argparse
 
 import gymnasium as gym
 import numpy as np
@@ -136,12 +138,12 @@ def imagined_return(model: RAIF, post, pref, t: int, actor: nn.Module | None):
         keys = ("deter", "stoch", "logits")
         return {k: states[k][0, t][None].expand(COPIES, *states[k].shape[2:]).contiguous() for k in keys}
 
-    objective = policy._objective_fn(row(pref) if pref is not None else None)
+    objective = policy.objective_fn(row(pref) if pref is not None else None)
     normalizer = behavior.return_normalizer
     saved = {k: v.clone() for k, v in normalizer.state_dict().items()}
     own_actor = behavior.actor
     if actor is not None:
-        behavior._modules["actor"] = actor
+        behavior.actor = actor  # nn.Module attribute: replaces the submodule
     try:
         with th.no_grad():
             frozen = [m for m in (policy.crspp, policy.info_gain) if m is not None]
@@ -149,7 +151,7 @@ def imagined_return(model: RAIF, post, pref, t: int, actor: nn.Module | None):
                 policy.world_model, row(post), objective_fn=objective, frozen_modules=frozen
             )
     finally:
-        behavior._modules["actor"] = own_actor
+        behavior.actor = own_actor
         normalizer.load_state_dict(saved)
     terms = {k: float(v.sum(0).mean()) for k, v in objective.terms.items()} if objective is not None else {}
     first_return, value = float(traj["return"][0].mean()), float(traj["value"][0].mean())
@@ -184,13 +186,17 @@ def returns_table(model: RAIF, name: str, seed: int, steps: int, marks: list[int
     return "\n".join([*lines, ""])
 
 
-def main(path: str) -> None:
+#: where the two held-left episodes are read: steps after the reset
+MARKS_LEFT, MARKS_RIGHT = [3, 6, 11, 16, 21, 26, 31, 41, 51], [3, 6, 9, 11, 13, 15, 17, 21]
+
+
+def main(path: str, resets: int = 20, marks: tuple[list[int], list[int]] = (MARKS_LEFT, MARKS_RIGHT)) -> None:
     th.manual_seed(0)
     model = RAIF.load(path, device="cpu")
     model.policy.set_training_mode(False)
     model.policy.compile_networks = False
     print(f"# {path}\n\n## Episodes from new resets\n")
-    print(episodes_table(model))
+    print(episodes_table(model, resets))
     env = gym.make(ENV_ID)
     left = right = None
     for seed in range(20_000, 20_200):
@@ -199,10 +205,14 @@ def main(path: str) -> None:
         left = seed if left is None and x0 < -0.585 else left
         right = seed if right is None and x0 > -0.45 else right
     print("## Imagined returns along episodes held at -1\n")
-    marks_left, marks_right = [3, 6, 11, 16, 21, 26, 31, 41, 51], [3, 6, 9, 11, 13, 15, 17, 21]
-    print(returns_table(model, "start left of the valley floor", left, 60, marks_left))
-    print(returns_table(model, "start right of the valley floor", right, 30, marks_right))
+    marks_left, marks_right = marks
+    print(returns_table(model, "start left of the valley floor", left, max(marks_left) + 9, marks_left))
+    print(returns_table(model, "start right of the valley floor", right, max(marks_right) + 9, marks_right))
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("model", help="a saved RAIF (.zip) on pixel mountain car")
+    parser.add_argument("--resets", type=int, default=20, help="new resets played each way")
+    args = parser.parse_args()
+    main(args.model, args.resets)

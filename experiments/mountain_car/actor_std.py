@@ -6,34 +6,36 @@ read the actor's pre-tanh mean and std at every visited state. Prints a Markdown
 averaged over all steps, the mean and std at the first step, and the chance that a sampled first
 action pushes right (``P(u > 0)`` under ``N(mean, std)``; ``tanh`` keeps the sign).
 
-    python docs/results/mountain_car/rerun_seed1/actor_std.py MODEL.zip [MODEL.zip ...]
+    python experiments/mountain_car/actor_std.py MODEL.zip [MODEL.zip ...]
+
+The notes page: ``docs/notes/plateau.md``.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import argparse
 import math
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch as th
 
+import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
+from sb3_raif.raif.figures import episode_tensors, record_episode
 
-_spec = importlib.util.spec_from_file_location("plateau", Path(__file__).with_name("plateau.py"))
-plateau = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(plateau)
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
 
 def actor_along_episode(model: RAIF, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Pre-tanh mean and std ``(T + 1,)`` of the actor at each state of one mode episode."""
-    episode = plateau.record_episode(model, gym.make(plateau.ENV_ID), deterministic=True, seed=seed)
-    actions = np.concatenate([np.zeros_like(episode.actions[:1]), episode.actions]).astype(np.float32)
-    post, _ = plateau.posteriors(model, episode.observations, actions)
+    episode = record_episode(model, gym.make(ENV_ID), deterministic=True, seed=seed)
+    obs, action, is_first = episode_tensors(model, episode)
+    world_model = model.policy.world_model
     with th.no_grad():
-        dist = model.policy.behavior.actor(model.policy.world_model.rssm.get_feat(post)[0])
+        embed = world_model.encode_obs(obs)[None]
+        post, _ = world_model.rssm.observe(embed, action[None], is_first[None], sample=False)
+        dist = model.policy.behavior.actor(world_model.rssm.get_feat(post)[0])
     return dist.mean[:, 0].numpy(), dist.std[:, 0].numpy()
 
 
@@ -51,6 +53,8 @@ def main(paths: list[str], n: int = 20) -> None:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 2:
-        sys.exit(__doc__)
-    main(sys.argv[1:])
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("models", nargs="+", help="saved RAIF models (.zip) on pixel mountain car")
+    parser.add_argument("--resets", type=int, default=20, help="new resets played per model")
+    args = parser.parse_args()
+    main(args.models, args.resets)

@@ -1,28 +1,33 @@
 """Every R-AIF run on pixel mountain car, as it stood at 10,000 env steps, one row per setting.
 
-Reads the committed rl-zoo3 logs under this folder (each setting's ``raif/<env>_<seed>/`` Monitor
-CSV) and prints a Markdown table: per seed, the first env step at which the 100-episode success
-rate reached 0.9 (or, where it did not by 10,000, the rate over the last 100 episodes that had
-ended by then), and per setting how many of its runs met the goal. Run from anywhere::
+Reads the committed rl-zoo3 logs under ``docs/results/mountain_car/`` (each setting's
+``raif/<env>_<seed>/`` Monitor CSV) and prints a Markdown table: per seed, the first env step at
+which the 100-episode success rate reached 0.9 (or, where it did not by 10,000, the rate over the
+last 100 episodes that had ended by then), and per setting how many of its runs met the goal. The
+notes page: ``docs/notes/plateau.md``. Run from anywhere::
 
-    python docs/results/mountain_car/every_run.py > docs/results/mountain_car/every_run.md
+    python experiments/mountain_car/every_run.py > docs/results/mountain_car/every_run.md
 """
 
 from __future__ import annotations
 
+import argparse
 from pathlib import Path
 
 from sb3_raif.common.metrics import success_rate
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import episodes_until, first_step_reaching
 
-HERE = Path(__file__).resolve().parent
+#: the committed logs, one folder per setting
+RESULTS = Path(__file__).resolve().parents[2] / "docs" / "results" / "mountain_car"
 BUDGET = 10_000
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
-#: (row label, log folders relative to this one); a seed found in two folders of one row is two runs.
+#: (row label, log folders under :data:`RESULTS`); a seed found in two folders of one row is two runs.
+#: Every row below the first two changes one thing of the earlier defaults.
 SETTINGS: list[tuple[str, tuple[str, ...]]] = [
-    ("default (raif.yml: the paper's and authors' settings)", ("logs", "rerun_seed1", "default_seed3")),
+    ("raif.yml's defaults (the authors' five choices; the protocol)", ("protocol",)),
+    ("the earlier defaults (before the authors' five choices)", ("logs", "rerun_seed1", "default_seed3")),
     ("acting on the posterior's mode (`acting_latent='mode'`)", ("acting_mode",)),
     ("train ratio 128 (`train_ratio: 128`)", ("ratio128",)),
     ("train ratio 128, acting on the posterior's mode", ("ratio128_mode",)),
@@ -55,13 +60,14 @@ def _raif_runs(folder: Path) -> list:
     return [r for r in find_runs(folder) if r.algo == "raif" and r.env_id == ENV_ID]
 
 
-def table() -> str:
+def table(results: Path = RESULTS) -> str:
+    """The Markdown table of every setting in :data:`SETTINGS` found under ``results``."""
     rows: list[tuple[str, dict[int, list[str]], int, int]] = []
     for label, folders in SETTINGS:
         cells: dict[int, list[str]] = {}
         met = total = 0
         for name in folders:
-            for run in sorted(_raif_runs(HERE / name), key=lambda r: r.seed):
+            for run in sorted(_raif_runs(results / name), key=lambda r: r.seed):
                 text, ok = _cell(read_monitor_episodes(run.path))
                 cells.setdefault(run.seed, []).append(text)
                 met, total = met + ok, total + 1
@@ -78,10 +84,18 @@ def table() -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser.add_argument("--results", type=Path, default=RESULTS, help="folder of the settings' logs")
+    args = parser.parse_args(argv)
     print(
         f"Every R-AIF run on {ENV_ID} at {BUDGET:,} env steps: the first env step with a 100-episode\n"
         "success rate of 0.9, or never (the rate over the last 100 episodes by then). Two runs of one\n"
-        "seed in a cell are in the order of their folders. Made by `every_run.py` beside this file.\n"
+        "seed in a cell are in the order of their folders. The rows below the first two change the earlier\n"
+        "defaults. Made by `experiments/mountain_car/every_run.py`.\n"
     )
-    print(table())
+    print(table(args.results))
+
+
+if __name__ == "__main__":
+    main()

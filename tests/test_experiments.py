@@ -1,0 +1,121 @@
+"""The probe scripts of ``experiments/`` (their notes pages under ``docs/notes/``): each runs on the
+committed data or on a small trained agent, and none reaches into a private name of the package."""
+
+import ast
+import importlib.util
+import re
+from pathlib import Path
+
+import pytest
+
+from sb3_raif import RAIF
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = sorted((ROOT / "experiments").rglob("*.py"))
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+DATA = "sb3_raif/mountain-car-expert-v0"
+FAST = dict(preset="debug", batch_size=4, sequence_length=8, learning_starts=64, buffer_size=3_000, seed=0)
+
+
+def _load(name: str):
+    path = ROOT / "experiments" / "mountain_car" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"experiments_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _private_names(path: Path) -> list[str]:
+    """Attributes and imported names of ``path`` that start with one underscore."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = []
+        if isinstance(node, ast.Attribute):
+            names = [node.attr]
+        elif isinstance(node, ast.ImportFrom):
+            names = [alias.name for alias in node.names] + (node.module or "").split(".")
+        private = [n for n in names if n.startswith("_") and not n.startswith("__")]
+        found += [f"{path.name}:{node.lineno}: {n}" for n in private]
+    return found
+
+
+def _table_rows(text: str) -> list[list[str]]:
+    """The body rows of every Markdown table in ``text``, split into cells."""
+    rows = [line.strip("|").split("|") for line in text.splitlines() if line.startswith("| ")]
+    return [[cell.strip() for cell in row] for row in rows if not set(row[0].strip()) <= {"-"}]
+
+
+def test_there_are_scripts_and_none_touches_a_private_name():
+    assert {p.stem for p in SCRIPTS} >= {"every_run", "critic_fit", "plateau", "actor_std", "latent_draw"}
+    assert [hit for path in SCRIPTS for hit in _private_names(path)] == []
+
+
+def test_private_name_check_catches_one(tmp_path):
+    probe = tmp_path / "probe.py"
+    probe.write_text("from sb3_raif.raif.figures import _hidden\nmodel.policy._objective_fn(None)\n")
+    assert _private_names(probe) == ["probe.py:1: _hidden", "probe.py:2: _objective_fn"]
+
+
+def test_every_run_reproduces_the_committed_table():
+    every_run = _load("every_run")
+    committed = (ROOT / "docs" / "results" / "mountain_car" / "every_run.md").read_text()
+    table = every_run.table()
+    assert table in committed
+    # One row per setting with logs; the earlier defaults ran on four seeds, three meeting the goal.
+    assert "| the earlier defaults (before the authors' five choices) |" in table
+    assert len(table.splitlines()) >= 2 + 10
+
+
+@pytest.fixture(scope="module")
+def small_agent(tmp_path_factory, mountain_car_seed_data):
+    """A debug-sized RAIF after a few updates on pixel mountain car, saved with its replay buffer."""
+    folder = tmp_path_factory.mktemp("agent")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MINARI_DATASETS_PATH", str(mountain_car_seed_data))
+        model = RAIF("MultiCamPolicy", ENV_ID, expert_data=DATA, **FAST)
+        model.learn(80)
+    model.save(folder / "model.zip")
+    model.save_replay_buffer(folder / "buffer.pkl")
+    return str(folder / "model.zip"), str(folder / "buffer.pkl")
+
+
+def test_plateau_plays_resets_and_reads_g_along_held_episodes(small_agent, capsys):
+    _load("plateau").main(small_agent[0], resets=2, marks=([3, 6], [3]))
+    out = capsys.readouterr().out
+    assert re.search(r"### mode: [0-2]/2 solved", out) and re.search(r"### sampled: [0-2]/2 solved", out)
+    rows = _table_rows(out)
+    episodes = [r for r in rows if len(r) == 6 and r[0] != "start x"]
+    assert len(episodes) == 4
+    assert all(-0.6 <= float(r[0]) <= -0.4 for r in episodes)  # mountain car's start range
+    returns = [r for r in rows if len(r) == 11 and r[0] != "after step"]
+    assert [r[0] for r in returns] == ["3", "6", "3"]
+    assert all(float(r[1]) < -0.585 for r in returns[:2]) and float(returns[2][1]) > -0.5
+
+
+def test_actor_std_reads_the_actor_along_mode_episodes(small_agent, capsys):
+    _load("actor_std").main([small_agent[0]], n=2)
+    (row,) = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
+    std, _mean, first_std, p_right = (float(c) for c in row[1:])
+    assert 0.0 < std <= 1.0 and 0.0 < first_std <= 1.0  # the actor's std bounds
+    assert 0.0 <= p_right <= 1.0
+
+
+def test_latent_draw_counts_every_combination(small_agent, capsys):
+    latent_draw = _load("latent_draw")
+    latent_draw.main([small_agent[0], "--resets", "2"])
+    draws, spread = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
+    assert len(draws) == 1 + len(latent_draw.COMBINATIONS)
+    assert all(0 <= int(cell.split()[0]) <= 2 for cell in draws[1:])
+    entropy, of_uniform = (float(x) for x in spread[1].split(" of "))
+    assert 0.0 <= entropy <= of_uniform + 1e-6
+
+
+def test_critic_fit_trains_fresh_critics_on_replayed_returns(small_agent, capsys):
+    critic_fit = _load("critic_fit")
+    critic_fit.main(*small_agent, steps=(0, 1, 3))
+    rows = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "critic"]
+    assert [(r[0], float(r[1])) for r in rows] == critic_fit.RUNS
+    for row in rows:
+        for cell in row[2:]:
+            _mean, rmse, corr = (float(x) for x in cell.split(" / "))
+            assert rmse >= 0.0 and -1.0 <= corr <= 1.0
