@@ -80,6 +80,26 @@ def test_constructor_values_cannot_also_come_from_policy_kwargs(key):
         RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: 1})
 
 
+@pytest.mark.parametrize(
+    "key, value",
+    [("use_crspp", False), ("use_ig", False), ("precision", "float32"), ("compile_networks", True)],
+)
+def test_policy_kwargs_may_not_contradict_what_raif_passes_its_policy(key, value):
+    # RAIF hands these to the policy from its own arguments; a different value in policy_kwargs
+    # would be overridden without a word.
+    with pytest.raises(ValueError, match=rf"\['{key}'\] are RAIF arguments.*RAIF\({key}=\.\.\.\)"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: value})
+    agreeing = RAIF("MultiCamPolicy", ENV_ID, **SMALL, **{key: value}, policy_kwargs={key: value})
+    assert getattr(agreeing, key) == value
+
+
+def test_a_loaded_model_takes_a_new_precision(tmp_path):
+    # The saved policy_kwargs hold the arguments the model was built with; load's keyword wins.
+    RAIF("MultiCamPolicy", ENV_ID, **SMALL).save(tmp_path / "model.zip")
+    loaded = RAIF.load(tmp_path / "model.zip", precision="float32")
+    assert loaded.precision == "float32" and loaded.policy_kwargs["precision"] == "float32"
+
+
 def test_constructor_values_reach_the_preset():
     model = RAIF("MultiCamPolicy", ENV_ID, **SMALL, gamma=0.9, gae_lambda=0.5, batch_size=3)
     config = model.policy.preset

@@ -53,6 +53,7 @@ class DAIVPG(RAIF):
         "MlpPolicy": EFEMlpPolicy,
     }
     policy: EFEPolicy  # type: ignore[assignment]
+    _policy_argument_sources: ClassVar[dict[str, str]] = {"discount": "gamma"}
 
     def __init__(
         self,
@@ -94,14 +95,3 @@ class DAIVPG(RAIF):
             discount=self.gamma,
         )
         return arguments
-
-    def _check_policy_kwargs(self) -> None:
-        super()._check_policy_kwargs()
-        own = {k: v for k, v in self._policy_arguments().items() if k in self.policy_kwargs}
-        # the policy's discount is the algorithm's gamma
-        clash = sorted({"discount": "gamma"}.get(k, k) for k, v in own.items() if self.policy_kwargs[k] != v)
-        if clash:
-            raise ValueError(
-                f"{clash} are {type(self).__name__} arguments, not policy_kwargs: pass "
-                f"{type(self).__name__}({clash[0]}=...) instead"
-            )

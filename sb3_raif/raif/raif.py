@@ -221,6 +221,7 @@ class RAIF(OffPolicyAlgorithm):
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
         self.self_revision_callback: SelfRevisionCallback | None = None
+        self._check_own_arguments()
         if _init_setup_model:
             self._setup_model()
             if expert_data is not None:
@@ -262,6 +263,25 @@ class RAIF(OffPolicyAlgorithm):
                 f"unknown policy_kwargs {unknown}; accepted: the preset fields "
                 f"({', '.join(sorted(_PRESET_FIELDS - set(_CONSTRUCTOR_FIELDS)))}) and the policy "
                 f"arguments ({', '.join(sorted(accepted - set(_PRESET_FIELDS)))})"
+            )
+
+    #: a policy argument set from a constructor argument of another name (DAIVPG: ``discount``, its gamma)
+    _policy_argument_sources: ClassVar[dict[str, str]] = {}
+
+    def _check_own_arguments(self) -> None:
+        """Refuse ``policy_kwargs`` that contradict an argument this algorithm passes to its policy
+        (``use_crspp``, ``precision``, ...): the constructor's value would win silently.
+
+        Checked when the user builds the model; a loaded model's saved ``policy_kwargs`` hold the
+        values it was built with, and ``load(..., precision=...)`` may change them."""
+        passed = {k: v for k, v in self._policy_arguments().items() if k in self.policy_kwargs}
+        clash = sorted(
+            self._policy_argument_sources.get(k, k) for k, v in passed.items() if self.policy_kwargs[k] != v
+        )
+        if clash:
+            name = type(self).__name__
+            raise ValueError(
+                f"{clash} are {name} arguments, not policy_kwargs: pass {name}({clash[0]}=...) instead"
             )
 
     def _check_sequence_length(self) -> None:
