@@ -15,7 +15,7 @@ ALL_IDS = pixel_env_ids() + state_env_ids()
 
 
 def test_every_suite_is_registered():
-    assert len(pixel_env_ids()) == 1 + len(METAWORLD_TASKS) + 2 + 2 == 18
+    assert len(pixel_env_ids()) == 1 + len(METAWORLD_TASKS) + 2 + 2 == 19
     for env_id in ALL_IDS:
         assert env_id in gym.registry, env_id
 

@@ -9,7 +9,7 @@ from sb3_raif.envs.suites import SUITES, dataset_id, pixel_env_ids, state_env_id
 
 def test_every_registered_id_belongs_to_a_suite_with_its_time_limit():
     ids = pixel_env_ids() + state_env_ids()
-    assert len(ids) == 2 * (1 + 13 + 2 + 2)
+    assert len(ids) == 2 * (1 + 14 + 2 + 2)  # Table 2's 13 Meta-World tasks and button-press-wall
     for env_id in ids:
         suite = suite_of(env_id)
         assert suite is not None

@@ -19,7 +19,7 @@ __all__ = [
     "state_env_ids",
 ]
 
-#: The 13 Meta-World v3 tasks of the paper (appendix G, Table 2).
+#: The 13 Meta-World v3 tasks of the paper (appendix G, Table 2), then button-press-wall (Figure 3).
 METAWORLD_TASKS = SUITES["metaworld"].tasks
 ROBOSUITE_TASKS = SUITES["robosuite"].tasks
 FETCH_TASKS = SUITES["fetch"].tasks

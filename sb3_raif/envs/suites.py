@@ -106,6 +106,7 @@ SUITES: dict[str, Suite] = {
                 "plate-slide",
                 "disassemble",
                 "lever-pull",
+                "button-press-wall",  # beyond Table 2: Figure 3's second panel
             ),
             entry_point="sb3_raif.envs.metaworld:make_metaworld",
             max_steps=160,

@@ -67,6 +67,10 @@ sb3_raif/MetaWorld-disassemble-v0:
 sb3_raif/MetaWorld-lever-pull-v0:
   <<: *metaworld
   expert_data: 'sb3_raif/metaworld-lever-pull-expert-v0'
+# Beyond Table 2: Figure 3's second panel (the button behind a wall).
+sb3_raif/MetaWorld-button-press-wall-v0:
+  <<: *metaworld
+  expert_data: 'sb3_raif/metaworld-button-press-wall-expert-v0'
 
 # robosuite (4 cameras): 6 x 20 batches, the medium networks (authors' robosuite block).
 sb3_raif/Robosuite-Door-v0: &robosuite

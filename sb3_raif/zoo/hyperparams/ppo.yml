@@ -76,6 +76,7 @@ sb3_raif/MetaWorld-soccer-State-v0: *metaworld
 sb3_raif/MetaWorld-plate-slide-State-v0: *metaworld
 sb3_raif/MetaWorld-disassemble-State-v0: *metaworld
 sb3_raif/MetaWorld-lever-pull-State-v0: *metaworld
+sb3_raif/MetaWorld-button-press-wall-State-v0: *metaworld
 
 # Robosuite and Fetch state twins (the experts' upper bound; not trained here).
 sb3_raif/Robosuite-Door-State-v0: &robosuite_state
@@ -142,6 +143,7 @@ sb3_raif/MetaWorld-soccer-v0: *metaworld_pixels
 sb3_raif/MetaWorld-plate-slide-v0: *metaworld_pixels
 sb3_raif/MetaWorld-disassemble-v0: *metaworld_pixels
 sb3_raif/MetaWorld-lever-pull-v0: *metaworld_pixels
+sb3_raif/MetaWorld-button-press-wall-v0: *metaworld_pixels
 sb3_raif/Robosuite-Door-v0: &robosuite_pixels
   <<: *metaworld_pixels
   n_timesteps: !!float 5e6
