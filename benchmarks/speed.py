@@ -9,6 +9,7 @@ Usage::
     python benchmarks/speed.py --no-compile         # the fast configuration without torch.compile
     python benchmarks/speed.py --all                # baseline, fast and fast+compile
     python benchmarks/speed.py --dreamer            # all R-AIF parts off (the DreamerV3-style core)
+    python benchmarks/speed.py --batch-size 8       # B sequences per update instead of the preset's
 
 Configurations (RAIF arguments):
 
@@ -71,7 +72,9 @@ def _median_ms(fn, repeats: int, warmup: int = 1) -> float:
 DREAMER = dict(use_crspp=False, use_ig=False, use_actor_refresh=False, use_positive_buffer=False)
 
 
-def measure(preset: str, config: str, seed: int = 0, dreamer: bool = False) -> dict[str, Any]:
+def measure(
+    preset: str, config: str, seed: int = 0, dreamer: bool = False, batch_size: int | None = None
+) -> dict[str, Any]:
     """All numbers of one preset under one configuration (run in a child process)."""
     import gymnasium as gym
     import torch as th
@@ -81,6 +84,8 @@ def measure(preset: str, config: str, seed: int = 0, dreamer: bool = False) -> d
     from sb3_raif import RAIF
 
     kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}))
+    if batch_size is not None:
+        kwargs["batch_size"] = batch_size
     env = gym.make(ENV_ID)
     fill = 1024  # at least 2 x T of every preset
     model = RAIF(
@@ -156,9 +161,10 @@ def _info_gain_step(policy, starts, samples) -> None:
         ig.mean().backward()
 
 
-def _run_child(preset: str, config: str, dreamer: bool) -> dict[str, Any]:
+def _run_child(preset: str, config: str, dreamer: bool, batch_size: int | None = None) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, "--presets", preset]
     cmd += ["--dreamer"] if dreamer else []
+    cmd += ["--batch-size", str(batch_size)] if batch_size is not None else []
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
@@ -206,6 +212,9 @@ def main(argv: list[str] | None = None) -> None:
         help="alternate the configurations this many times and report medians (this VM's speed drifts "
         "by up to 15 %% between runs, so the configurations are interleaved)",
     )
+    parser.add_argument(
+        "--batch-size", type=int, default=None, help="sequences per update (default: the preset's B)"
+    )
     parser.add_argument("--json", default=None, help="also write all results to this JSON file")
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -213,7 +222,8 @@ def main(argv: list[str] | None = None) -> None:
     if args._child is not None:
         if args._child not in CONFIGS:
             parser.error(f"unknown configuration {args._child!r}; valid: {', '.join(CONFIGS)}")
-        print(json.dumps(measure(args.presets[0], args._child, dreamer=args.dreamer)), flush=True)
+        row = measure(args.presets[0], args._child, dreamer=args.dreamer, batch_size=args.batch_size)
+        print(json.dumps(row), flush=True)
         return
 
     has_compiler = any(shutil.which(cc) for cc in ("g++", "c++", "clang++"))  # torch.compile on CPU
@@ -245,7 +255,7 @@ def main(argv: list[str] | None = None) -> None:
         runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
         for _ in range(max(args.rounds, 1)):
             for config in configs:
-                runs[config].append(_run_child(preset, config, args.dreamer))
+                runs[config].append(_run_child(preset, config, args.dreamer, args.batch_size))
         for config in configs:
             row = _median_row(runs[config])
             results.append(row)

@@ -30,10 +30,22 @@ def test_median_row_takes_the_median_of_every_number():
 def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_path):
     speed = _load()
     out_json = tmp_path / "speed.json"
-    speed.main(["--presets", "debug", "--rounds", "1", "--no-compile", "--json", str(out_json)])
+    argv = [
+        "--presets",
+        "debug",
+        "--rounds",
+        "1",
+        "--no-compile",
+        "--batch-size",
+        "3",
+        "--json",
+        str(out_json),
+    ]
+    speed.main(argv)
     out = capsys.readouterr().out
-    assert re.search(r"debug\s+baseline\s+4 x 8", out)
-    assert re.search(r"debug\s+fast\s+4 x 8", out)
+    # --batch-size replaces the debug preset's 4 sequences per update
+    assert re.search(r"debug\s+baseline\s+3 x 8", out)
+    assert re.search(r"debug\s+fast\s+3 x 8", out)
     last = out.strip().splitlines()[-1]
     pattern = (
         r"speed preset=debug baseline_ms=[\d.]+ fast_ms=[\d.]+ speedup=[\d.]+ act_ms=[\d.]+ fast_config=fast"
