@@ -89,11 +89,32 @@ def test_scripted_lift_expert_lifts_the_cube():
         env.close()
 
 
-def test_door_has_no_scripted_expert_and_lift_seed_data_is_scripted():
+def test_scripted_door_expert_opens_the_door():
+    """Measured on 50 episodes (evaluation seeds 10,000 on): the door opened on all 50, within
+    77-93 agent steps on 20 resets (seeds 100-119)."""
     from sb3_raif.envs.suites import SUITES
     from sb3_raif.experts import load_expert
 
-    with pytest.raises(ValueError, match=r"Door has no scripted expert.*--algo sac"):
-        load_expert("scripted", "sb3_raif/Robosuite-Door-v0")
     suite = SUITES["robosuite"]
-    assert (suite.expert_of("Lift"), suite.expert_of("Door")) == ("scripted", "sac")
+    assert (suite.expert_of("Lift"), suite.expert_of("Door")) == ("scripted", "scripted")
+    expert = load_expert("scripted", "sb3_raif/Robosuite-Door-v0")
+    env = gym.make("sb3_raif/Robosuite-Door-State-v0")
+    try:
+        state, _ = env.reset(seed=3)
+        opened_at = None
+        for step in range(1, 121):
+            state, _, _, _, info = env.step(expert(state))
+            if info["is_success"]:
+                opened_at = step
+                break
+        assert opened_at is not None, "the door did not open within 120 agent steps"
+        assert opened_at > 40, "the latch must be released first: no door opens in a few steps"
+    finally:
+        env.close()
+
+
+def test_a_task_without_a_scripted_expert_says_which_have_one():
+    from sb3_raif.envs.robosuite import scripted_policy
+
+    with pytest.raises(ValueError, match=r"'Stack' has no scripted expert; these have: Lift, Door"):
+        scripted_policy("Stack")

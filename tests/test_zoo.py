@@ -152,13 +152,17 @@ def test_seed_data_that_needs_a_trained_expert_names_the_command(tmp_path, monke
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
     monkeypatch.setenv("SB3_RAIF_EXPERTS", str(tmp_path / "experts"))
+    import dataclasses
+
+    from sb3_raif.envs.suites import SUITES
+
+    # a suite whose seed data comes from a trained (SAC) expert, none trained yet
+    trained = dataclasses.replace(SUITES["robosuite"], expert="sac")
+    monkeypatch.setattr("sb3_raif.experts.seed_data.suite_of", lambda _env_id: trained)
     with pytest.raises(
         SeedDataMissing, match=r"python -m sb3_raif\.experts seed --env sb3_raif/Robosuite-Door-v0"
     ):
         ensure_seed_data("sb3_raif/Robosuite-Door-v0", train_missing=False)
-    import dataclasses
-
-    from sb3_raif.envs.suites import SUITES
 
     no_expert = dataclasses.replace(SUITES["fetch"], expert=None)
     monkeypatch.setattr("sb3_raif.experts.seed_data.suite_of", lambda _env_id: no_expert)

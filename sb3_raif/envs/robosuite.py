@@ -192,14 +192,76 @@ def lift_expert(state: np.ndarray, hover: float = 0.1, hold_height: float = 0.2)
     return action
 
 
-def scripted_policy(task: str):
-    """The scripted expert of a robosuite task (``state -> action``): :func:`lift_expert` for Lift.
+# -- the scripted Door expert over the state twin's flat state -------------------------------------
+#: Where the end effector's orientation, the handle, the hinge angle and the handle's (lever's) angle
+#: sit in Door's flat state (the proprio observables, then the object's: door, handle, hinge angle,
+#: door and handle relative to the hand, handle angle).
+_EEF_QUAT, _HANDLE, _HINGE, _HANDLE_ANGLE = slice(38, 42), slice(53, 56), 56, 63
 
-    :raises ValueError: for Door, which has none (its seed data comes from a SAC expert)
+
+def _down_turned_quat() -> np.ndarray:
+    """The hand pointing down (robosuite's start) turned a quarter about z, so that the fingers
+    close across the horizontal lever instead of landing on it (``x, y, z, w``)."""
+    import robosuite.utils.transform_utils as T
+
+    return T.quat_multiply(T.axisangle2quat(np.array([0.0, 0.0, np.pi / 2])), np.array([1.0, 0.0, 0.0, 0.0]))
+
+
+_DOOR_GRIP = _down_turned_quat()
+
+
+def _rotation_to(target: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """The axis-angle rotation (world frame) from ``quat`` to ``target``, the shorter way round."""
+    import robosuite.utils.transform_utils as T
+
+    delta = T.quat_multiply(target, T.quat_inverse(quat))
+    return T.quat2axisangle(-delta if delta[3] < 0 else delta)
+
+
+def door_expert(
+    state: np.ndarray, hover: float = 0.08, pull_offset: float = 0.11, pull_speed: float = 0.5
+) -> np.ndarray:
+    """robosuite Door: above the lever with the hand turned across it, down onto the lever (which
+    presses it down and releases the latch), then pull the door open towards the robot.
+
+    Stateless: the phase follows from the lever's and the hinge's angles and the hand's offset to the
+    handle. While pulling, the hand keeps ``pull_offset`` to the handle's side along x (where its
+    fingers catch the pressed lever), follows the handle's height and moves towards the robot at
+    ``pull_speed`` (a full-speed pull loses the lever as the door swings). Position deltas through the
+    OSC_POSE controller (an action of 1 moves 5 cm a step), orientation steered to the turned grip.
+
+    :param state: the state twin's ``(64,)`` state
+    :param hover: height (m) above the handle at which the hand aligns over it
+    :param pull_offset: the hand's offset (m) along -x from the handle while pulling
+    :param pull_speed: the pull's y action (towards the robot)
+    :return: ``(7,)`` float32 action (position, orientation deltas, gripper: -1 open, 1 closed)
     """
-    if task != "Lift":
-        raise ValueError(
-            f"robosuite {task} has no scripted expert (only Lift has); train one with "
-            f"python -m sb3_raif.experts train --env sb3_raif/Robosuite-{task}-State-v0 --algo sac"
-        )
-    return lift_expert
+    eef, handle = state[_EEF], state[_HANDLE]
+    hinge, lever = float(state[_HINGE]), float(state[_HANDLE_ANGLE])
+    action = np.zeros(7, np.float32)
+    turn = _rotation_to(_DOOR_GRIP, state[_EEF_QUAT])
+    action[3:6] = np.clip(3.0 * turn, -1.0, 1.0)
+    if hinge > 0.02 or (lever > 1.0 and eef[2] < handle[2] + 0.01):  # latch open, hand at the lever
+        pull = [10.0 * (handle[0] - pull_offset - eef[0]), pull_speed, 10.0 * (handle[2] - eef[2])]
+        action[:3] = np.clip(pull, -1.0, 1.0)
+        action[6] = 1.0
+        return action
+    over = float(np.abs(eef[:2] - handle[:2]).max()) < 0.01 and float(np.linalg.norm(turn)) < 0.1
+    # Once the lever moves its handle swings away along x: keep going down, do not re-align.
+    target = handle if lever > 0.1 or over else handle + np.array([0.0, 0.0, hover])
+    action[:3] = np.clip(10.0 * (target - eef), -1.0, 1.0)
+    action[6] = -1.0
+    return action
+
+
+#: the flat state's length of each task's state twin
+STATE_SHAPES = {"Lift": (60,), "Door": (64,)}
+
+
+def scripted_policy(task: str):
+    """The scripted expert of a robosuite task (``state -> action``): :func:`lift_expert` for Lift,
+    :func:`door_expert` for Door."""
+    experts = {"Lift": lift_expert, "Door": door_expert}
+    if task not in experts:
+        raise ValueError(f"robosuite {task!r} has no scripted expert; these have: {', '.join(experts)}")
+    return experts[task]

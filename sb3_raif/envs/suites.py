@@ -125,10 +125,9 @@ SUITES: dict[str, Suite] = {
             max_steps=500,
             reward_floor=0.0,
             rs_offset=1.0,
-            expert="sac",
+            expert="scripted",
             seed_steps=20_000,
             paper_steps=5_000_000,
-            task_experts=(("Lift", "scripted"),),
         ),
         Suite(
             key="fetch",

@@ -241,12 +241,13 @@ def _builtin_expert(kind: str, env_id: str) -> Expert:
         space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
         return Expert(mountain_car_heuristic, space, "heuristic", observation_shape=(2,))
     if suite.key == "robosuite":
+        from sb3_raif.envs.robosuite import STATE_SHAPES
         from sb3_raif.envs.robosuite import scripted_policy as robosuite_policy
 
         task = task_of(env_id)
         assert task is not None
         space = gym.spaces.Box(-1.0, 1.0, (7,), np.float32)
-        return Expert(robosuite_policy(task), space, "scripted", observation_shape=(60,))
+        return Expert(robosuite_policy(task), space, "scripted", observation_shape=STATE_SHAPES[task])
     if suite.key == "fetch":
         from sb3_raif.envs.fetch import scripted_policy as fetch_policy
 
