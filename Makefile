@@ -21,7 +21,7 @@ $(STAMP): $(BIN)/python setup.py constraints.txt
 install: $(STAMP)
 
 test: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -m "not slow" -n 2 --dist loadfile -q
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -m "not slow" -n 2 --dist loadfile -q --durations=20
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -m slow -q

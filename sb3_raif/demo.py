@@ -121,7 +121,7 @@ def pictures(model, out: Path, seed: int = 0) -> tuple[Path, Path]:
     """Figure 3 and the open-loop prediction for one episode the trained agent plays (its mode)."""
     import gymnasium as gym
 
-    from sb3_raif.raif.figures import open_loop_strip, preference_strip, record_episode, write_png
+    from sb3_raif.diagnostics.figures import open_loop_strip, preference_strip, record_episode, write_png
 
     env = gym.make(PIXEL_ID)
     try:

@@ -34,13 +34,13 @@ Example::
 ``python -m sb3_raif.report preferences MODEL ENV --out FILE.png`` draws the paper's Figure 3 for a
 saved RAIF: the model plays one episode of ``ENV`` and the PNG shows evenly spaced observations
 (top) over CRSPP's goal images for them (a row per ``--mode``), per camera
-(:mod:`sb3_raif.raif.figures`); it also prints how close CRSPP's posterior is to the world model's
+(:mod:`sb3_raif.diagnostics.figures`); it also prints how close CRSPP's posterior is to the world model's
 (:func:`sb3_raif.raif.visualization.preference_alignment`).
 
 ``python -m sb3_raif.report objective MODEL ENV --buffer PKL`` prints how much each term of G (reward,
 CRSPP similarity, -IG) varies over imagined rollouts of the model's replay buffer, beside the return
 scale its advantages are divided by, and how close the reward head, the continue head and the critic
-are to their targets (:mod:`sb3_raif.raif.objective_terms`).
+are to their targets (:mod:`sb3_raif.diagnostics.objective_terms`).
 
 ``python -m sb3_raif.report robustness DIR ... --budget 10000 --goal 0.9`` prints the robustness
 protocol of rl-zoo3 runs: per agent, env and compute path, the fraction of seeds whose
@@ -283,11 +283,11 @@ def preferences_main(argv: list[str]) -> int:
     parser.add_argument(
         "--fit-crspp", type=int, default=0, metavar="UPDATES",
         help="diagnosis: first train CRSPP alone on the model's seed data for UPDATES steps (the "
-        "saved model is not changed; sb3_raif.raif.preference_fit)",
+        "saved model is not changed; sb3_raif.diagnostics.preference_fit)",
     )  # fmt: skip
     args = parser.parse_args(argv)
     import sb3_raif
-    from sb3_raif.raif.figures import preference_alignment, preference_figure
+    from sb3_raif.diagnostics.figures import preference_alignment, preference_figure
 
     env = _make_env(args.env)
     if env is None:
@@ -295,7 +295,7 @@ def preferences_main(argv: list[str]) -> int:
     try:
         model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
         if args.fit_crspp:
-            from sb3_raif.raif.preference_fit import fit_preferences
+            from sb3_raif.diagnostics.preference_fit import fit_preferences
 
             fit_preferences(model, args.fit_crspp, log_every=max(args.fit_crspp // 4, 1))
         path, episode = preference_figure(
@@ -324,7 +324,7 @@ def _corr_cell(corr: float) -> str:
 
 
 def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
-    """A Markdown table of :func:`~sb3_raif.raif.objective_terms.objective_terms`' statistics."""
+    """A Markdown table of :func:`~sb3_raif.diagnostics.objective_terms.objective_terms`' statistics."""
     lines = [
         "| term of G | mean per step | std per step | std of its sum over H | of the return scale S "
         "| corr with G |",
@@ -342,7 +342,7 @@ def format_objective_terms(stats: dict[str, dict[str, float]]) -> str:
 
 
 def format_head_fit(fit: dict[str, dict[str, float]]) -> str:
-    """A Markdown table of :func:`~sb3_raif.raif.objective_terms.head_fit`'s statistics."""
+    """A Markdown table of :func:`~sb3_raif.diagnostics.objective_terms.head_fit`'s statistics."""
     what = {
         "reward": "reward head on replayed rows vs their rewards",
         "continue": "continue head on replayed rows vs their continue flags",
@@ -389,7 +389,7 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
     import sb3_raif
-    from sb3_raif.raif.objective_terms import replay_diagnostics
+    from sb3_raif.diagnostics.objective_terms import replay_diagnostics
 
     env = _make_env(args.env)
     if env is None:

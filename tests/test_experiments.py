@@ -52,7 +52,7 @@ def test_there_are_scripts_and_none_touches_a_private_name():
 
 def test_private_name_check_catches_one(tmp_path):
     probe = tmp_path / "probe.py"
-    probe.write_text("from sb3_raif.raif.figures import _hidden\nmodel.policy._objective_fn(None)\n")
+    probe.write_text("from sb3_raif.diagnostics.figures import _hidden\nmodel.policy._objective_fn(None)\n")
     assert _private_names(probe) == ["probe.py:1: _hidden", "probe.py:2: _objective_fn"]
 
 

@@ -13,8 +13,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
+from sb3_raif.diagnostics.image_logging import OpenLoopPredictionCallback, PreferredImagesCallback
 from sb3_raif.raif import visualization
-from sb3_raif.raif.image_logging import OpenLoopPredictionCallback, PreferredImagesCallback
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 FAST = dict(preset="debug", learning_starts=64, train_ratio=32, buffer_size=5_000, seed=0)
@@ -235,8 +235,8 @@ def test_zoo_hyperparameters_switch_the_callbacks_on():
     block = yaml.safe_load(
         """
         callback:
-          - sb3_raif.raif.image_logging.OpenLoopPredictionCallback: {log_freq: 500, n_sequences: 2}
-          - sb3_raif.raif.image_logging.PreferredImagesCallback: {log_freq: 700, mode: open_loop}
+          - sb3_raif.diagnostics.image_logging.OpenLoopPredictionCallback: {log_freq: 500, n_sequences: 2}
+          - sb3_raif.diagnostics.image_logging.PreferredImagesCallback: {log_freq: 700, mode: open_loop}
         """
     )
     video, goals = get_callback_list(block)
@@ -285,7 +285,7 @@ def test_report_preferences_clear_errors(tmp_path, capsys):
 
 
 def test_preference_strip_for_several_cameras():
-    from sb3_raif.raif.figures import preference_strip
+    from sb3_raif.diagnostics.figures import preference_strip
 
     obs = {k: np.full((6, 8, 8, 3), i, np.uint8) for i, k in enumerate(("cam0", "cam1"))}
     goals = {k: np.full((6, 8, 8, 3), 50 + i, np.uint8) for i, k in enumerate(("cam0", "cam1"))}
@@ -307,7 +307,7 @@ def test_pictures_are_numpy_and_leave_grad_mode_on(model):
 
 
 def test_record_episode_and_open_loop_strip():
-    from sb3_raif.raif.figures import open_loop_strip, record_episode
+    from sb3_raif.diagnostics.figures import open_loop_strip, record_episode
 
     model = RAIF("MultiCamPolicy", ENV_ID, **FAST)
     episode = record_episode(model, gym.make(ENV_ID), max_steps=9, seed=3)
@@ -332,7 +332,7 @@ class _SucceedsOnceThenGoesOn(gym.Wrapper):
 
 
 def test_record_episode_counts_a_success_before_the_last_step():
-    from sb3_raif.raif.figures import record_episode
+    from sb3_raif.diagnostics.figures import record_episode
 
     model = RAIF("MultiCamPolicy", ENV_ID, **FAST)
     episode = record_episode(model, _SucceedsOnceThenGoesOn(gym.make(ENV_ID)), seed=3)

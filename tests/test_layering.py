@@ -1,6 +1,7 @@
 """Imports flow one way: envs and common import nothing of the agent or the tooling; raif no
-tooling and none of the baselines built on it (daivpg, himst); experts nothing of the tooling that
-uses them (rl-zoo3 runs, reports, benchmark, demo)."""
+tooling, no diagnostics and none of the baselines built on it (daivpg, himst); diagnostics (the
+pictures and probes of a trained agent) no tooling; experts nothing of the tooling that uses them
+(rl-zoo3 runs, reports, benchmark, demo)."""
 
 import ast
 from pathlib import Path
@@ -12,7 +13,9 @@ TOOLING = ("sb3_raif.experts", "sb3_raif.report", "sb3_raif.zoo", "sb3_raif.benc
 FORBIDDEN = {
     "envs": ("sb3_raif.raif", "sb3_raif.common", *TOOLING),
     "common": ("sb3_raif.raif", *TOOLING),
-    "raif": (*TOOLING, "sb3_raif.daivpg", "sb3_raif.himst"),
+    "raif": (*TOOLING, "sb3_raif.diagnostics", "sb3_raif.daivpg", "sb3_raif.himst"),
+    # pictures and probes read the agent; the agent never needs them to learn
+    "diagnostics": (*TOOLING, "sb3_raif.daivpg", "sb3_raif.himst"),
     # the active-inference baselines build on raif/; raif/ never on them
     "daivpg": (*TOOLING, "sb3_raif.himst"),
     "himst": TOOLING,

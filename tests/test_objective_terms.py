@@ -6,7 +6,7 @@ import torch as th
 
 import sb3_raif
 from sb3_raif import RAIF
-from sb3_raif.raif.objective_terms import head_fit, objective_terms, replay_diagnostics
+from sb3_raif.diagnostics.objective_terms import head_fit, objective_terms, replay_diagnostics
 from sb3_raif.report import main as report_main
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"

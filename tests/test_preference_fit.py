@@ -7,7 +7,7 @@ import torch as th
 
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
-from sb3_raif.raif.preference_fit import fit_preferences
+from sb3_raif.diagnostics.preference_fit import fit_preferences
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 FAST = dict(preset="debug", batch_size=4, sequence_length=8, learning_starts=64, buffer_size=3_000, seed=0)

@@ -20,8 +20,8 @@ import torch as th
 
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
+from sb3_raif.diagnostics.objective_terms import rollout_terms
 from sb3_raif.raif.behavior import Behavior
-from sb3_raif.raif.objective_terms import rollout_terms
 
 STEPS = (0, 100, 200, 400, 600)
 RUNS = [("twohot", 3e-5), ("twohot", 3e-4), ("twohot", 1e-3), ("mse", 3e-5), ("mse", 3e-4), ("mse", 1e-3)]

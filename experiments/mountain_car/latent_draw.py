@@ -31,7 +31,7 @@ import torch as th
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
 from sb3_raif.common.distributions import OneHotDist
-from sb3_raif.raif.figures import episode_tensors, record_episode
+from sb3_raif.diagnostics.figures import episode_tensors, record_episode
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 #: (posterior latent, action): True draws a sample at every step, False takes the mode, "first"

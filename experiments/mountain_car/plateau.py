@@ -24,7 +24,7 @@ from torch import nn
 
 import sb3_raif  # noqa: F401  (env ids)
 from sb3_raif import RAIF
-from sb3_raif.raif.figures import record_episode
+from sb3_raif.diagnostics.figures import record_episode
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 COPIES = 64  # imagined rollouts per start state (latents and actor actions are sampled)

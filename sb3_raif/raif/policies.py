@@ -371,7 +371,7 @@ class RAIFPolicy(BasePolicy):
 
         After a call the function's ``metrics`` hold the terms' batch means (unscaled) and its
         ``terms`` each term's scaled, detached share of G, ``(H, N)`` (the terms add up to G;
-        :mod:`sb3_raif.raif.objective_terms` reads them)."""
+        :mod:`sb3_raif.diagnostics.objective_terms` reads them)."""
         p = self.preset
         if self.crspp is None and self.info_gain is None:
             return None

@@ -10,8 +10,8 @@ writes them with the next log dump (``log_interval``), to the TensorBoard output
 In an rl-zoo3 hyperparameter file::
 
     callback:
-      - sb3_raif.raif.image_logging.OpenLoopPredictionCallback: {log_freq: 2000}
-      - sb3_raif.raif.image_logging.PreferredImagesCallback: {log_freq: 2000}
+      - sb3_raif.diagnostics.image_logging.OpenLoopPredictionCallback: {log_freq: 2000}
+      - sb3_raif.diagnostics.image_logging.PreferredImagesCallback: {log_freq: 2000}
 """
 
 from __future__ import annotations
