@@ -10,6 +10,7 @@ Usage::
     python benchmarks/speed.py --all                # baseline, fast and fast+compile
     python benchmarks/speed.py --dreamer            # all R-AIF parts off (the DreamerV3-style core)
     python benchmarks/speed.py --batch-size 8       # B sequences per update instead of the preset's
+    python benchmarks/speed.py --sequence-length 32 # T steps per sequence instead of the preset's
 
 Configurations (RAIF arguments):
 
@@ -73,7 +74,12 @@ DREAMER = dict(use_crspp=False, use_ig=False, use_actor_refresh=False, use_posit
 
 
 def measure(
-    preset: str, config: str, seed: int = 0, dreamer: bool = False, batch_size: int | None = None
+    preset: str,
+    config: str,
+    seed: int = 0,
+    dreamer: bool = False,
+    batch_size: int | None = None,
+    sequence_length: int | None = None,
 ) -> dict[str, Any]:
     """All numbers of one preset under one configuration (run in a child process)."""
     import gymnasium as gym
@@ -86,6 +92,8 @@ def measure(
     kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}))
     if batch_size is not None:
         kwargs["batch_size"] = batch_size
+    if sequence_length is not None:
+        kwargs["sequence_length"] = sequence_length
     env = gym.make(ENV_ID)
     fill = 1024  # at least 2 x T of every preset
     model = RAIF(
@@ -161,10 +169,13 @@ def _info_gain_step(policy, starts, samples) -> None:
         ig.mean().backward()
 
 
-def _run_child(preset: str, config: str, dreamer: bool, batch_size: int | None = None) -> dict[str, Any]:
+def _run_child(
+    preset: str, config: str, dreamer: bool, batch_size: int | None = None, sequence_length: int | None = None
+) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, "--presets", preset]
     cmd += ["--dreamer"] if dreamer else []
     cmd += ["--batch-size", str(batch_size)] if batch_size is not None else []
+    cmd += ["--sequence-length", str(sequence_length)] if sequence_length is not None else []
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
     if done.returncode != 0 or not lines:
@@ -215,6 +226,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--batch-size", type=int, default=None, help="sequences per update (default: the preset's B)"
     )
+    parser.add_argument(
+        "--sequence-length", type=int, default=None, help="steps per sequence (default: the preset's T)"
+    )
     parser.add_argument("--json", default=None, help="also write all results to this JSON file")
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -222,7 +236,13 @@ def main(argv: list[str] | None = None) -> None:
     if args._child is not None:
         if args._child not in CONFIGS:
             parser.error(f"unknown configuration {args._child!r}; valid: {', '.join(CONFIGS)}")
-        row = measure(args.presets[0], args._child, dreamer=args.dreamer, batch_size=args.batch_size)
+        row = measure(
+            args.presets[0],
+            args._child,
+            dreamer=args.dreamer,
+            batch_size=args.batch_size,
+            sequence_length=args.sequence_length,
+        )
         print(json.dumps(row), flush=True)
         return
 
@@ -255,7 +275,9 @@ def main(argv: list[str] | None = None) -> None:
         runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
         for _ in range(max(args.rounds, 1)):
             for config in configs:
-                runs[config].append(_run_child(preset, config, args.dreamer, args.batch_size))
+                runs[config].append(
+                    _run_child(preset, config, args.dreamer, args.batch_size, args.sequence_length)
+                )
         for config in configs:
             row = _median_row(runs[config])
             results.append(row)
