@@ -1,4 +1,4 @@
-"""TD(lambda) returns over an imagined trajectory (eq. 7 of the paper, DreamerV3).
+"""TD(lambda) returns over an imagined trajectory (the lambda-return of eq. 8, as DreamerV3's).
 
 Index convention (time-major, shape ``(H, ...)``, usually ``(H, N)`` with N imagined sequences).
 An imagined trajectory has states ``s_0 .. s_H`` (``s_0`` the start state) and H steps; step ``t``
