@@ -27,7 +27,10 @@ ENV_ID = "sb3_raif/PixelMountainCar-v0"
 #: Every row below the first two changes one thing of the earlier defaults.
 SETTINGS: list[tuple[str, tuple[str, ...]]] = [
     ("raif.yml's defaults (the authors' five choices; the protocol)", ("protocol",)),
-    ("the earlier defaults (before the authors' five choices)", ("logs", "rerun_seed1", "default_seed3")),
+    (
+        "the earlier defaults (before the authors' five choices)",
+        ("logs", "rerun_seed1", "default_seed3", "protocol_earlier"),
+    ),
     ("acting on the posterior's mode (`acting_latent='mode'`)", ("acting_mode",)),
     ("train ratio 128 (`train_ratio: 128`)", ("ratio128",)),
     ("train ratio 128, acting on the posterior's mode", ("ratio128_mode",)),

@@ -1,0 +1,31 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 16
+  - - buffer_size
+    - 500000
+  - - expert_data
+    - sb3_raif/mountain-car-expert-v0
+  - - imagination_horizon
+    - 8
+  - - learning_starts
+    - 1024
+  - - monitor_kwargs
+    - info_keywords: !!python/tuple
+      - is_success
+      - episode_success
+      override_existing: true
+  - - n_timesteps
+    - 1000000.0
+  - - policy
+    - MultiCamPolicy
+  - - policy_kwargs
+    - dict(ig_transition='entering', ig_mean_act='identity', state_entropy_weighted=True,
+      crspp_initial='own')
+  - - preset
+    - tiny
+  - - replay_buffer_kwargs
+    - dict(positive_buffer_size=125000)
+  - - sequence_length
+    - 64
+  - - train_ratio
+    - 64
