@@ -2,6 +2,10 @@
 
 Usage: ``python -m sb3_raif.demo [--out demo_output] [--steps N] [--preset tiny]`` (``make demo``).
 
+The agent's settings are those of ``raif.yml``'s mountain-car block (the rl-zoo3 runs' and the
+benchmark's), read by :func:`demo_settings`, so the demo and the robustness protocol run the same
+agent.
+
 1. the PPO expert on the mountain-car state twin (``experts/``; trained once, then reused),
 2. about 1,000 steps of its episodes recorded from pixels as a Minari dataset (reused),
 3. RAIF (all R-AIF parts on, and the auxiliary preference decoder, which renders CRSPP's states
@@ -29,6 +33,30 @@ STATE_ID = "sb3_raif/PixelMountainCar-State-v0"
 DATASET_ID = "sb3_raif/mountain-car-expert-v0"
 #: RAIF's default budget (docs/speed.md and the README say how long it takes).
 DEFAULT_STEPS = 10_000
+#: the keys of a raif.yml block that are RAIF constructor arguments
+ZOO_ARGUMENTS = (
+    "preset",
+    "batch_size",
+    "sequence_length",
+    "imagination_horizon",
+    "buffer_size",
+    "train_ratio",
+    "learning_starts",
+)
+
+
+def demo_settings() -> tuple[dict, dict]:
+    """RAIF arguments and ``policy_kwargs`` of ``raif.yml``'s block for pixel mountain car.
+
+    ``policy_kwargs`` is written as rl-zoo3 writes it, a ``"dict(...)"`` string (or a mapping)."""
+    from sb3_raif.hyperparams import hyperparams_block, hyperparams_file
+
+    block = hyperparams_block(hyperparams_file("raif"), PIXEL_ID)
+    arguments = {key: block[key] for key in ZOO_ARGUMENTS if key in block}
+    text = block.get("policy_kwargs") or {}
+    # the zoo's own notation: dict(...) of literals, evaluated with nothing else in reach
+    policy_kwargs = eval(text, {"__builtins__": {}}, {"dict": dict}) if isinstance(text, str) else text
+    return arguments, dict(policy_kwargs)
 
 
 def _seed_data(steps: int, seed: int) -> str:
@@ -39,38 +67,39 @@ def _seed_data(steps: int, seed: int) -> str:
     return ensure_seed_data(PIXEL_ID, DATASET_ID, steps=steps, seed=seed)
 
 
-def _train(out: Path, dataset: str, steps: int, preset: str, seed: int, actor_dist: str | None = None):
+def _train(
+    out: Path, dataset: str, steps: int, preset: str | None, seed: int, actor_dist: str | None = None
+):
     import gymnasium as gym
 
     from sb3_raif import RAIF
     from sb3_raif.common.metrics_callback import EpisodeMetricsCallback
-    from sb3_raif.common.presets import get_preset
-
+    arguments, policy_kwargs = demo_settings()
+    if preset is not None:
+        arguments["preset"] = preset
+    preset = arguments.setdefault("preset", "tiny")
+    # The auxiliary preference decoder renders the goal images; the agent learns as without it.
+    policy_kwargs["preference_decoder"] = True
+    if actor_dist is not None:
+        policy_kwargs["actor_dist"] = actor_dist
+    settings = {**arguments, "policy_kwargs": policy_kwargs}
     model_path, state_path = out / "raif_mountain_car.zip", out / "raif_mountain_car.json"
     csv_path = out / "raif" / f"seed{seed}" / "episodes.csv"
     env = gym.make(PIXEL_ID)
     if model_path.exists() and state_path.exists():
         done = json.loads(state_path.read_text())
-        if done.get("steps") == steps and done.get("preset") == preset:
-            model = RAIF.load(model_path, env=env)
-            # The saved preset says what it was trained with (the JSON of older demos does not); an
-            # agent without the auxiliary preference decoder (older demos) is trained anew.
-            same_actor = model.policy.preset.actor_dist == (actor_dist or get_preset(preset).actor_dist)
-            if same_actor and model.policy.use_preference_decoder:
-                print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
-                return model, csv_path
+        # Reused only with the same settings: an older demo's JSON, which has none, trains anew.
+        if done.get("steps") == steps and done.get("settings") == settings:
+            print(f"[3/4] reusing the trained agent {model_path} ({steps} steps)")
+            return RAIF.load(model_path, env=env), csv_path
     print(f"[3/4] training RAIF ({preset}) on {PIXEL_ID} for {steps} env steps from the seed data")
     if csv_path.exists():
         csv_path.unlink()  # a new run: the CSV must describe this run only
     csv_path.parent.mkdir(parents=True, exist_ok=True)
-    # The auxiliary preference decoder renders the goal images; the agent learns as without it.
-    policy_kwargs: dict = {"preference_decoder": True}
-    if actor_dist is not None:
-        policy_kwargs["actor_dist"] = actor_dist
     model = RAIF(
         "MultiCamPolicy",
         env,
-        preset=preset,
+        **arguments,
         expert_data=dataset,
         seed=seed,
         verbose=0,
@@ -84,6 +113,7 @@ def _train(out: Path, dataset: str, steps: int, preset: str, seed: int, actor_di
             {
                 "steps": steps,
                 "preset": preset,
+                "settings": settings,
                 "seed": seed,
                 "actor_dist": actor_dist,
                 "seconds": round(time.time() - start),
@@ -141,7 +171,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default="demo_output", help="folder for the model, CSV and pictures")
     parser.add_argument("--steps", type=int, default=int(os.environ.get("DEMO_STEPS", DEFAULT_STEPS)))
     parser.add_argument("--seed-steps", type=int, default=1000, help="expert steps in the seed dataset")
-    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--preset", default=None, help="network sizes (default: raif.yml's, tiny)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--actor-dist",
