@@ -31,6 +31,10 @@ SETTINGS: list[tuple[str, tuple[str, ...]]] = [
         "the earlier defaults (before the authors' five choices)",
         ("logs", "rerun_seed1", "default_seed3", "protocol_earlier"),
     ),
+    (
+        "8 sequences a batch (twice the updates, the same rows), acting on the posterior's mode",
+        ("b8_mode",),
+    ),
     ("acting on the posterior's mode (`acting_latent='mode'`)", ("acting_mode",)),
     ("train ratio 128 (`train_ratio: 128`)", ("ratio128",)),
     ("train ratio 128, acting on the posterior's mode", ("ratio128_mode",)),
