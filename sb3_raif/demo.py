@@ -67,13 +67,12 @@ def _seed_data(steps: int, seed: int) -> str:
     return ensure_seed_data(PIXEL_ID, DATASET_ID, steps=steps, seed=seed)
 
 
-def _train(
-    out: Path, dataset: str, steps: int, preset: str | None, seed: int, actor_dist: str | None = None
-):
+def _train(out: Path, dataset: str, steps: int, preset: str | None, seed: int, actor_dist: str | None = None):
     import gymnasium as gym
 
     from sb3_raif import RAIF
     from sb3_raif.common.metrics_callback import EpisodeMetricsCallback
+
     arguments, policy_kwargs = demo_settings()
     if preset is not None:
         arguments["preset"] = preset
