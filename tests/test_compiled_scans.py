@@ -130,10 +130,14 @@ def test_compiled_imagination_matches_eager():
     assert any(g.abs().sum() > 0 for g in eager_grads)  # the actor is trained through the dynamics
 
 
+@pytest.mark.slow
 def test_raif_trains_with_compiled_networks(tmp_path):
     """End to end: the compiled update (every compiled part on) runs, learns finite losses,
     leaves the weights it compiled as plain state (save keys unchanged), and a model with compiled
-    graphs saves, copies and loads (the graphs are not pickled)."""
+    graphs saves, copies and loads (the graphs are not pickled).
+
+    ``slow`` (about 2 minutes of compiling on 2 cores; ``compile_networks`` is off by default): the
+    compiled parts' equivalence with the eager ones stays in ``make test`` above."""
     import copy
 
     import gymnasium as gym
