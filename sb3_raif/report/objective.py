@@ -4,11 +4,10 @@ its heads' fit (:mod:`sb3_raif.diagnostics.objective_terms`)."""
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 
-from sb3_raif.report._env import _make_env
+from sb3_raif.report.saved_model import on_saved_model
 
 __all__ = ["format_head_fit", "format_objective_terms", "objective_main"]
 
@@ -82,22 +81,17 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the batch sampling and rollouts (0)")
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
-    import sb3_raif
     from sb3_raif.diagnostics.objective_terms import replay_diagnostics
 
-    env = _make_env(args.env)
-    if env is None:
-        return 2
-    try:
-        model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
+    def diagnose(model, _env):
         model.load_replay_buffer(args.buffer)
         model.set_random_seed(args.seed)
-        stats, fit = replay_diagnostics(model, args.batches)
-    except (ValueError, FileNotFoundError, KeyError) as error:
-        print(f"error: {error}", file=sys.stderr)
+        return replay_diagnostics(model, args.batches)
+
+    ok, result = on_saved_model(args.model, args.env, args.device, diagnose)
+    if not ok:
         return 2
-    finally:
-        env.close()
+    stats, fit = result
     print(format_objective_terms(stats))
     print()
     print(format_head_fit(fit))

@@ -4,9 +4,8 @@ model (:mod:`sb3_raif.diagnostics.figures`)."""
 from __future__ import annotations
 
 import argparse
-import sys
 
-from sb3_raif.report._env import _make_env
+from sb3_raif.report.saved_model import on_saved_model
 
 __all__ = ["preferences_main"]
 
@@ -54,14 +53,9 @@ def preferences_main(argv: list[str]) -> int:
         "saved model is not changed; sb3_raif.diagnostics.preference_fit)",
     )  # fmt: skip
     args = parser.parse_args(argv)
-    import sb3_raif
     from sb3_raif.diagnostics.figures import preference_alignment, preference_figure
 
-    env = _make_env(args.env)
-    if env is None:
-        return 2
-    try:
-        model = sb3_raif.RAIF.load(args.model, env=env, device=args.device)
+    def draw(model, env):
         if args.fit_crspp:
             from sb3_raif.diagnostics.preference_fit import fit_preferences
 
@@ -71,12 +65,12 @@ def preferences_main(argv: list[str]) -> int:
             deterministic=not args.stochastic, max_steps=args.max_steps, seed=args.seed,
             horizon=args.horizon, decoder=args.decoder,
         )  # fmt: skip
-        alignment = preference_alignment(model, episode)
-    except (ValueError, FileNotFoundError, KeyError) as error:
-        print(f"error: {error}", file=sys.stderr)
+        return path, episode, preference_alignment(model, episode)
+
+    ok, result = on_saved_model(args.model, args.env, args.device, draw)
+    if not ok:
         return 2
-    finally:
-        env.close()
+    path, episode, alignment = result
     outcome = "succeeded" if episode.success else "did not succeed"
     rows = ", ".join(["observations", *args.mode])
     print(f"wrote {path} (rows: {rows}; episode of {len(episode.actions)} steps {outcome})")
