@@ -11,6 +11,7 @@ Usage::
     python benchmarks/speed.py --dreamer            # all R-AIF parts off (the DreamerV3-style core)
     python benchmarks/speed.py --batch-size 8       # B sequences per update instead of the preset's
     python benchmarks/speed.py --sequence-length 32 # T steps per sequence instead of the preset's
+    python benchmarks/speed.py --policy-kwargs preference_decoder=True preference_decoder_stride=1
 
 Configurations (RAIF arguments):
 
@@ -38,6 +39,7 @@ the median update time). The output ends with one line per preset::
 from __future__ import annotations
 
 import argparse
+import ast
 import json
 import os
 import resource
@@ -80,6 +82,7 @@ def measure(
     dreamer: bool = False,
     batch_size: int | None = None,
     sequence_length: int | None = None,
+    policy_kwargs: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """All numbers of one preset under one configuration (run in a child process)."""
     import gymnasium as gym
@@ -97,7 +100,14 @@ def measure(
     env = gym.make(ENV_ID)
     fill = 1024  # at least 2 x T of every preset
     model = RAIF(
-        "MultiCamPolicy", env, preset=preset, seed=seed, learning_starts=fill, buffer_size=20_000, **kwargs
+        "MultiCamPolicy",
+        env,
+        preset=preset,
+        seed=seed,
+        learning_starts=fill,
+        buffer_size=20_000,
+        policy_kwargs=policy_kwargs,
+        **kwargs,
     )
     model.learn(fill)  # random actions only: fills the buffer, no update yet
     policy, buffer = model.policy, model.replay_buffer
@@ -169,10 +179,30 @@ def _info_gain_step(policy, starts, samples) -> None:
         ig.mean().backward()
 
 
+def _parse_policy_kwargs(pairs: list[str]) -> dict[str, Any]:
+    """``["preference_decoder=True", ...]`` to a dict, each value a Python literal."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"--policy-kwargs takes KEY=VALUE pairs, got {pair!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"--policy-kwargs {key}: {value!r} is not a Python literal") from None
+    return out
+
+
 def _run_child(
-    preset: str, config: str, dreamer: bool, batch_size: int | None = None, sequence_length: int | None = None
+    preset: str,
+    config: str,
+    dreamer: bool,
+    batch_size: int | None = None,
+    sequence_length: int | None = None,
+    policy_kwargs: list[str] | None = None,
 ) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, "--presets", preset]
+    cmd += ["--policy-kwargs", *policy_kwargs] if policy_kwargs else []
     cmd += ["--dreamer"] if dreamer else []
     cmd += ["--batch-size", str(batch_size)] if batch_size is not None else []
     cmd += ["--sequence-length", str(sequence_length)] if sequence_length is not None else []
@@ -203,6 +233,23 @@ def _print_row(r: dict[str, Any]) -> None:
     )
 
 
+def _measure_rounds(args: argparse.Namespace, configs: list[str]) -> list[dict[str, Any]]:
+    """Every configuration of every preset, alternating for ``args.rounds`` rounds; one median row
+    per (preset, configuration), printed as it is done."""
+    results: list[dict[str, Any]] = []
+    child = (args.dreamer, args.batch_size, args.sequence_length, args.policy_kwargs)
+    for preset in args.presets:
+        runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
+        for _ in range(max(args.rounds, 1)):
+            for config in configs:
+                runs[config].append(_run_child(preset, config, *child))
+        for config in configs:
+            row = _median_row(runs[config])
+            results.append(row)
+            _print_row(row)
+    return results
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -229,9 +276,20 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--sequence-length", type=int, default=None, help="steps per sequence (default: the preset's T)"
     )
+    parser.add_argument(
+        "--policy-kwargs",
+        nargs="+",
+        default=None,
+        metavar="KEY=VALUE",
+        help="policy arguments, e.g. preference_decoder=True (values are Python literals)",
+    )
     parser.add_argument("--json", default=None, help="also write all results to this JSON file")
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    try:
+        policy_kwargs = _parse_policy_kwargs(args.policy_kwargs or [])
+    except ValueError as err:
+        parser.error(str(err))
 
     if args._child is not None:
         if args._child not in CONFIGS:
@@ -242,6 +300,7 @@ def main(argv: list[str] | None = None) -> None:
             dreamer=args.dreamer,
             batch_size=args.batch_size,
             sequence_length=args.sequence_length,
+            policy_kwargs=policy_kwargs,
         )
         print(json.dumps(row), flush=True)
         return
@@ -254,6 +313,7 @@ def main(argv: list[str] | None = None) -> None:
     import torch as th
 
     agent = "R-AIF parts off (dreamer)" if args.dreamer else "R-AIF with all parts on"
+    agent += f", policy_kwargs {policy_kwargs}" if policy_kwargs else ""
     print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {ENV_ID}, {agent}")
     header = (
         "preset",
@@ -270,18 +330,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     print("{:7s} {:13s} {:>9s} {:>9s} {:>8s} {:>9s} {:>8s} {:>7s} {:>9s} {:>8s} {:>8s}".format(*header))
     print("(milliseconds unless noted; learn/s = env steps per second of learn() at the default train ratio)")
-    results: list[dict[str, Any]] = []
-    for preset in args.presets:
-        runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
-        for _ in range(max(args.rounds, 1)):
-            for config in configs:
-                runs[config].append(
-                    _run_child(preset, config, args.dreamer, args.batch_size, args.sequence_length)
-                )
-        for config in configs:
-            row = _median_row(runs[config])
-            results.append(row)
-            _print_row(row)
+    results = _measure_rounds(args, configs)
     summary = []
     for preset in args.presets:
         by_config = {r["config"]: r for r in results if r["preset"] == preset}

@@ -17,7 +17,16 @@ from sb3_raif.diagnostics.image_logging import OpenLoopPredictionCallback, Prefe
 from sb3_raif.raif import visualization
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
-FAST = dict(preset="debug", learning_starts=64, train_ratio=32, buffer_size=5_000, seed=0)
+# The pictures here come through the world model's decoder; the auxiliary preference decoder, on by
+# default with CRSPP, has its own tests (test_preference_decoder.py).
+FAST = dict(
+    preset="debug",
+    learning_starts=64,
+    train_ratio=32,
+    buffer_size=5_000,
+    seed=0,
+    policy_kwargs=dict(preference_decoder=False),
+)
 
 
 def filled_model(steps=80, **kwargs):

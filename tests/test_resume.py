@@ -243,7 +243,7 @@ def test_truncated_and_corrupted_model_files_get_a_clear_error(tmp_path):
         info = archive.getinfo("policy.pth")
     corrupted = bytearray(data)
     start = info.header_offset + 30 + len(info.filename) + len(info.extra) + info.compress_size // 2
-    corrupted[start : start + 16] = bytes(16)
+    corrupted[start : start + 16] = bytes(b ^ 0xFF for b in corrupted[start : start + 16])
     (tmp_path / "corrupted.zip").write_bytes(bytes(corrupted))
     with pytest.raises(ValueError, match=r"corrupted\.zip"):
         RAIF.load(tmp_path / "corrupted.zip")

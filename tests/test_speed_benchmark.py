@@ -38,6 +38,9 @@ def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_pat
         "--no-compile",
         "--batch-size",
         "3",
+        "--policy-kwargs",
+        "preference_decoder=True",
+        "preference_decoder_stride=2",
         "--json",
         str(out_json),
     ]
@@ -52,6 +55,15 @@ def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_pat
     )
     assert re.fullmatch(pattern, last)
     assert out_json.exists()
+    assert "policy_kwargs {'preference_decoder': True, 'preference_decoder_stride': 2}" in out
+
+
+@pytest.mark.parametrize("pair", ["preference_decoder", "2=True", "stride=four"])
+def test_speed_script_names_a_bad_policy_argument(pair, capsys):
+    speed = _load()
+    with pytest.raises(SystemExit):
+        speed.main(["--presets", "debug", "--policy-kwargs", pair])
+    assert "--policy-kwargs" in capsys.readouterr().err
 
 
 def test_speed_script_rejects_an_unknown_configuration():

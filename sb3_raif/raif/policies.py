@@ -99,8 +99,13 @@ class RAIFPolicy(BasePolicy):
         of Figure 3 clear), on the replayed rows, with an optimiser and gradient clip of its own and
         no gradient into CRSPP, the world model or the behaviour, so the agent learns exactly as
         without it. :meth:`~sb3_raif.raif.raif.RAIF.preferred_images` and the goal-image pictures
-        decode through it when it is there. Needs ``use_crspp``; costs one decoder forward and
-        backward per update (1.25x the tiny update on a float32 CPU, docs/speed.md)
+        decode through it when it is there. ``None`` (the default): on where CRSPP is; ``True``
+        needs ``use_crspp``. It costs one decoder forward and backward per update on
+        ``1 / preference_decoder_stride`` of the replayed rows (docs/speed.md)
+    :param preference_decoder_stride: the auxiliary decoder trains on every k-th step of each
+        replayed sequence (steps ``0, k, 2k, ...``), so its cost is about ``1 / k`` of a decoder
+        pass over the batch; neighbouring frames of a sequence are nearly the same picture, so it
+        sees almost the same scenes. ``1`` trains it on every row
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -119,7 +124,8 @@ class RAIFPolicy(BasePolicy):
         fused_kernels: bool = True,
         compile_networks: bool = False,
         acting_latent: str = "sample",
-        preference_decoder: bool = False,
+        preference_decoder: bool | None = None,
+        preference_decoder_stride: int = 4,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **preset_overrides: Any,
@@ -141,9 +147,15 @@ class RAIFPolicy(BasePolicy):
         if acting_latent not in ACTING_LATENTS:
             raise ValueError(f"acting_latent must be one of {ACTING_LATENTS}, got {acting_latent!r}")
         self.acting_latent = acting_latent
+        if preference_decoder is None:
+            preference_decoder = use_crspp
         if preference_decoder and not use_crspp:
             raise ValueError("preference_decoder=True decodes CRSPP's states: it needs use_crspp=True")
         self.use_preference_decoder = bool(preference_decoder)
+        stride = preference_decoder_stride
+        if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+            raise ValueError(f"preference_decoder_stride must be an int >= 1, got {stride!r}")
+        self.preference_decoder_stride = preference_decoder_stride
         self.preset = get_preset(preset, **preset_overrides)
         self.use_crspp, self.use_ig, self.use_actor_refresh = use_crspp, use_ig, use_actor_refresh
         resolve_precision(precision, th.device("cpu"))  # validates the name now; resolved per device later
@@ -246,6 +258,7 @@ class RAIFPolicy(BasePolicy):
             compile_networks=self.compile_networks,
             acting_latent=self.acting_latent,
             preference_decoder=self.use_preference_decoder,
+            preference_decoder_stride=self.preference_decoder_stride,
         )
         return data
 
@@ -308,10 +321,11 @@ class RAIFPolicy(BasePolicy):
             metrics.update(ig_metrics)
             metrics["ig/grad_norm"] = float(ig_norm)
             optimizers.append(self.info_gain_optimizer)
-        self._step_if_finite(optimizers, metrics)
-        if pref_feat is not None:
+        stepped = self._step_if_finite(optimizers, metrics)
+        if pref_feat is not None and stepped:
             # After the agent's steps and their check, so a bad decoder step can never skip the
-            # agent's, and after the world model's graph is freed (lower peak memory).
+            # agent's, and after the world model's graph is freed (lower peak memory); a skipped
+            # update leaves the decoder as it was too.
             self._step_preference_decoder(pref_feat, out, metrics)
         return starts, metrics
 
@@ -320,15 +334,25 @@ class RAIFPolicy(BasePolicy):
     ) -> tuple[th.Tensor, dict[str, float]]:
         """The auxiliary decoder's reconstruction loss from ``sg`` CRSPP features ``(B, T, F)``: the
         world model's own terms (:func:`~sb3_raif.raif.world_model.reconstruction_loss`), on the
-        targets :meth:`WorldModel.loss` converted (``inputs``)."""
+        targets :meth:`WorldModel.loss` converted (``inputs``), on every
+        ``preference_decoder_stride``-th step of each sequence."""
         assert self.preference_decoder is not None
         decoder = self.preference_decoder
+        images, vectors = inputs.get("images"), inputs.get("vectors")
+        stride = self.preference_decoder_stride
+        if stride > 1:
+            batch, steps = pref_feat.shape[:2]
+            pref_feat = pref_feat[:, ::stride]
+            if images is not None:  # (B*T, C, H, W), rows in (B, T) order
+                images = images.unflatten(0, (batch, steps))[:, ::stride].flatten(0, 1)
+            if vectors is not None:
+                vectors = vectors[:, ::stride]
         loss, terms = reconstruction_loss(
             decoder.decode_images,
             decoder.decode_vectors,
             pref_feat,
-            inputs.get("images"),
-            inputs.get("vectors"),
+            images,
+            vectors,
             self.preset,
             self.world_model.conv_dtype,
         )

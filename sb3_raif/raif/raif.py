@@ -222,6 +222,8 @@ class RAIF(OffPolicyAlgorithm):
         self.imagination_callback: ImaginationCallback | None = None
         self.self_revision_callback: SelfRevisionCallback | None = None
         self._check_own_arguments()
+        #: set while ``load`` rebuilds the model from a file (see :meth:`_setup_model`)
+        self._loading = not _init_setup_model
         if _init_setup_model:
             self._setup_model()
             if expert_data is not None:
@@ -325,6 +327,10 @@ class RAIF(OffPolicyAlgorithm):
                 f"({self.sequence_length}): the first update needs one full sequence in the buffer"
             )
         self._check_policy_kwargs()
+        if self._loading:
+            # Files saved before the auxiliary preference decoder was on by default (with CRSPP)
+            # name it only where the user turned it on: the others were trained without one.
+            self.policy_kwargs.setdefault("preference_decoder", False)
         # The policy gets the resolved preset; the remaining policy_kwargs are its own arguments.
         self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in _PRESET_FIELDS}
         self.policy_kwargs.update(preset=config, **self._policy_arguments())
@@ -347,6 +353,8 @@ class RAIF(OffPolicyAlgorithm):
             self.replay_buffer_kwargs = kwargs
         super()._setup_model()
         self.policy.flush_denormals = tune
+        self.policy_kwargs["preference_decoder"] = self.policy.use_preference_decoder  # saved as built
+        self._loading = False
         #: updates over the whole run: the M / M+ alternation and the logs count these
         self._n_updates_done = getattr(self, "_n_updates_done", 0)
         #: updates skipped for non-finite values, over the run and in a row
@@ -410,6 +418,7 @@ class RAIF(OffPolicyAlgorithm):
         return [
             *super()._excluded_save_params(),
             "_latent_state",
+            "_loading",
             "imagination_callback",
             "self_revision_callback",
         ]
@@ -457,8 +466,8 @@ class RAIF(OffPolicyAlgorithm):
             the authors' report (:func:`sb3_raif.raif.visualization.preferred_images`)
         :param context: observations filtered before the rollout (``"open_loop"`` only)
         :param horizon: rollout steps of ``"ahead"`` (default: ``imagination_horizon``)
-        :param decoder: ``"auto"`` (the auxiliary preference decoder where the policy was built with
-            ``preference_decoder=True``, else the world model's), ``"preference"`` or
+        :param decoder: ``"auto"`` (the auxiliary preference decoder where the policy has it, as it
+            does by default with CRSPP, else the world model's), ``"preference"`` or
             ``"world_model"`` (:func:`sb3_raif.raif.visualization.preference_decoder`)
         :return: ``{camera: (T, H, W, 3) uint8}``, one preferred image per time step and camera
         """

@@ -160,7 +160,8 @@ DECODERS = ("auto", "preference", "world_model")
 
 def preference_decoder(policy: Any, decoder: str = "auto") -> Any:
     """The decoder that renders CRSPP's states: ``"preference"``, the auxiliary preference decoder
-    (``policy_kwargs=dict(preference_decoder=True)``, trained on CRSPP's own features);
+    (on by default with CRSPP, ``policy_kwargs=dict(preference_decoder=...)``; trained on CRSPP's
+    own features);
     ``"world_model"``, the world model's decoder (trained on the world model's features); ``"auto"``,
     the auxiliary one where the policy has it, else the world model's.
 
@@ -171,8 +172,8 @@ def preference_decoder(policy: Any, decoder: str = "auto") -> Any:
     auxiliary = getattr(policy, "preference_decoder", None)
     if decoder == "preference" and auxiliary is None:
         raise ValueError(
-            "decoder='preference' needs the auxiliary preference decoder: build the model with "
-            "policy_kwargs=dict(preference_decoder=True)"
+            "decoder='preference' needs the auxiliary preference decoder: this model was built without "
+            "it (it needs use_crspp=True; policy_kwargs=dict(preference_decoder=True) turns it on)"
         )
     if decoder == "world_model" or auxiliary is None:
         return policy.world_model.decoder

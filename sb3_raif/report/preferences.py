@@ -36,7 +36,7 @@ def preferences_main(argv: list[str]) -> int:
     parser.add_argument(
         "--decoder", choices=("auto", "preference", "world_model"), default="auto",
         help="what renders the goals: the auxiliary preference decoder (preference; a model trained "
-        "with policy_kwargs=dict(preference_decoder=True)), the world model's decoder (world_model), "
+        "with CRSPP, as by default), the world model's decoder (world_model), "
         "or the first where the model has it (auto)",
     )  # fmt: skip
     parser.add_argument("--frames", type=int, default=10, help="columns: evenly spaced time steps (10)")

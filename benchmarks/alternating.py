@@ -1,0 +1,159 @@
+"""Update time of several RAIF settings, measured in one process, their updates taken in turn.
+
+On a shared 2-core VM the speed drifts by 10-20 % between processes and minutes, more than the
+difference between two settings that differ by one part. Here every setting is built in the same
+process on the same replayed data, and their updates alternate (A, B, C, A, B, C, ...), so a drift
+slows all of them alike; the medians and their ratios to the first setting are the measure.
+
+Usage::
+
+    python benchmarks/alternating.py "none: preference_decoder=False" \\
+        "stride 1: preference_decoder=True preference_decoder_stride=1" \\
+        "stride 4: preference_decoder=True preference_decoder_stride=4"
+    python benchmarks/alternating.py "16 x 64: batch_size=16" "8 x 64: batch_size=8" --repeats 8
+
+Each setting is ``"LABEL: KEY=VALUE ..."``; a key is a RAIF argument (``batch_size``,
+``sequence_length``, ``precision``, ...) or else a policy argument (``preference_decoder``,
+``acting_latent``, ...), each value a Python literal. The table gives milliseconds per update and
+per 1,024 replayed rows (``B x T``), medians over the repeats, and each as a ratio to the first
+setting; ``--json`` writes the per-update times too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import inspect
+import json
+import statistics
+import time
+from typing import Any
+
+ENV_ID = "sb3_raif/PixelMountainCar-v0"
+
+
+def parse_setting(text: str) -> tuple[str, dict[str, Any]]:
+    """``"LABEL: KEY=VALUE ..."`` to ``(label, {key: value})``, each value a Python literal."""
+    label, sep, rest = text.partition(":")
+    if not sep or not label.strip():
+        raise ValueError(f"a setting is 'LABEL: KEY=VALUE ...', got {text!r}")
+    values: dict[str, Any] = {}
+    for pair in rest.split():
+        key, eq, value = pair.partition("=")
+        if not eq or not key.isidentifier():
+            raise ValueError(f"setting {label.strip()!r}: expected KEY=VALUE, got {pair!r}")
+        try:
+            values[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(f"setting {label.strip()!r}: {key}={value!r} is not a Python literal") from None
+    return label.strip(), values
+
+
+def split_arguments(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The RAIF constructor's arguments and the rest (the policy's)."""
+    from sb3_raif import RAIF
+
+    own = set(inspect.signature(RAIF.__init__).parameters) - {"self", "policy", "env", "policy_kwargs"}
+    return {k: v for k, v in values.items() if k in own}, {k: v for k, v in values.items() if k not in own}
+
+
+def build(values: dict[str, Any], preset: str, seed: int, fill: int):
+    """A RAIF of one setting on pixel mountain car with ``fill`` random steps in its buffer."""
+    import gymnasium as gym
+
+    import sb3_raif  # noqa: F401
+    from sb3_raif import RAIF
+
+    raif_kwargs, policy_kwargs = split_arguments(values)
+    model = RAIF(
+        "MultiCamPolicy",
+        gym.make(ENV_ID),
+        preset=preset,
+        seed=seed,
+        learning_starts=fill,
+        buffer_size=2 * fill,
+        policy_kwargs=policy_kwargs,
+        **raif_kwargs,
+    )
+    model.learn(fill)  # random actions only (the same seed gives every setting the same data)
+    model.policy.set_training_mode(True)
+    return model
+
+
+def one_update(model) -> float:
+    """Seconds of one full update: a batch, the world-model step, the behaviour step, the slow critic."""
+    policy, buffer = model.policy, model.replay_buffer
+    start = time.perf_counter()
+    batch = buffer.sample(model.batch_size, model.sequence_length)
+    starts, _ = policy.train_world_model(batch)
+    policy.train_behavior(starts, batch)
+    policy.update_slow()
+    return time.perf_counter() - start
+
+
+def measure(
+    settings: list[tuple[str, dict[str, Any]]], preset: str, repeats: int, warmup: int, seed: int, fill: int
+) -> list[dict[str, Any]]:
+    """Per setting: label, ``B x T`` and the per-update seconds of the measured rounds."""
+    models = [build(values, preset, seed, fill) for _, values in settings]
+    times: list[list[float]] = [[] for _ in settings]
+    for round_index in range(warmup + repeats):
+        for i, model in enumerate(models):
+            seconds = one_update(model)
+            if round_index >= warmup:
+                times[i].append(seconds)
+    return [
+        {"label": label, "batch": m.batch_size, "seq": m.sequence_length, "seconds": t}
+        for (label, _), m, t in zip(settings, models, times)
+    ]
+
+
+def table(rows: list[dict[str, Any]]) -> str:
+    """Markdown: median ms per update and per 1,024 replayed rows, each also as a ratio to row 0."""
+    lines = [
+        "| setting | B x T | ms per update | x | ms per 1,024 rows | x |",
+        "|---|---|---|---|---|---|",
+    ]
+    base_update = base_rows = None
+    for row in rows:
+        update = 1000.0 * statistics.median(row["seconds"])
+        per_rows = update * 1024 / (row["batch"] * row["seq"])
+        base_update = base_update or update
+        base_rows = base_rows or per_rows
+        lines.append(
+            f"| {row['label']} | {row['batch']} x {row['seq']} | {update:,.0f} | {update / base_update:.2f} "
+            f"| {per_rows:,.0f} | {per_rows / base_rows:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("settings", nargs="+", help="'LABEL: KEY=VALUE ...' (at least one)")
+    parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--repeats", type=int, default=6, help="measured updates per setting")
+    parser.add_argument("--warmup", type=int, default=2, help="updates per setting before measuring")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--fill", type=int, default=1024, help="random env steps in each buffer first")
+    parser.add_argument("--json", default=None, help="also write the per-update times to this file")
+    args = parser.parse_args(argv)
+    if args.repeats < 1 or args.warmup < 0:
+        parser.error("--repeats must be >= 1 and --warmup >= 0")
+    try:
+        settings = [parse_setting(text) for text in args.settings]
+    except ValueError as err:
+        parser.error(str(err))
+    import torch as th
+
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {args.preset}, env {ENV_ID}")
+    rows = measure(settings, args.preset, args.repeats, args.warmup, args.seed, args.fill)
+    print(table(rows))
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
