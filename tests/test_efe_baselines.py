@@ -156,6 +156,9 @@ def test_same_seed_same_first_losses():
 def test_bad_arguments_say_what_is_expected():
     with pytest.raises(ValueError, match=r"\['use_crspp'\] switch R-AIF's parts; DAIVPG has none"):
         DAIVPG("MultiCamPolicy", ENV_ID, use_crspp=True, **FAST)
+    with pytest.raises(ValueError, match=r"\['use_ig'\] switch R-AIF's parts; HimstAIF has none"):
+        HimstAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(use_ig=True), **FAST)
+    DAIVPG("MultiCamPolicy", ENV_ID, policy_kwargs=dict(use_crspp=False), **FAST)  # what it is anyway
     with pytest.raises(ValueError, match="epistemic must be one of"):
         HimstAIF("MultiCamPolicy", ENV_ID, epistemic="mse", **FAST)
     with pytest.raises(ValueError, match="efe_precision must be positive"):

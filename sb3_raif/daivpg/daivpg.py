@@ -86,6 +86,14 @@ class DAIVPG(RAIF):
             **kwargs,
         )
 
+    def _check_own_arguments(self) -> None:
+        # R-AIF's parts are no arguments of this algorithm: RAIF's message ("pass DAIVPG(use_crspp=...)")
+        # would point at one it refuses.
+        parts = sorted(name for name in RAIF_PARTS if self.policy_kwargs.get(name))
+        if parts:
+            raise ValueError(f"{parts} switch R-AIF's parts; {type(self).__name__} has none of them")
+        super()._check_own_arguments()
+
     def _policy_arguments(self) -> dict[str, Any]:
         arguments = super()._policy_arguments()
         arguments.update(
