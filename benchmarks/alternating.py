@@ -22,12 +22,13 @@ setting; ``--json`` writes the per-update times too.
 from __future__ import annotations
 
 import argparse
-import ast
 import inspect
 import json
 import statistics
 import time
 from typing import Any
+
+from sb3_raif.hyperparams import key_values
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
@@ -37,15 +38,7 @@ def parse_setting(text: str) -> tuple[str, dict[str, Any]]:
     label, sep, rest = text.partition(":")
     if not sep or not label.strip():
         raise ValueError(f"a setting is 'LABEL: KEY=VALUE ...', got {text!r}")
-    values: dict[str, Any] = {}
-    for pair in rest.split():
-        key, eq, value = pair.partition("=")
-        if not eq or not key.isidentifier():
-            raise ValueError(f"setting {label.strip()!r}: expected KEY=VALUE, got {pair!r}")
-        try:
-            values[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            raise ValueError(f"setting {label.strip()!r}: {key}={value!r} is not a Python literal") from None
+    values = key_values(rest.split(), f"setting {label.strip()!r}")
     return label.strip(), values
 
 

@@ -39,7 +39,6 @@ the median update time). The output ends with one line per preset::
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import resource
@@ -49,6 +48,8 @@ import subprocess
 import sys
 import time
 from typing import Any
+
+from sb3_raif.hyperparams import key_values
 
 _FAST = dict(precision="auto", fused_kernels=True, tune_cpu=True)
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -179,20 +180,6 @@ def _info_gain_step(policy, starts, samples) -> None:
         ig.mean().backward()
 
 
-def _parse_policy_kwargs(pairs: list[str]) -> dict[str, Any]:
-    """``["preference_decoder=True", ...]`` to a dict, each value a Python literal."""
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.isidentifier():
-            raise ValueError(f"--policy-kwargs takes KEY=VALUE pairs, got {pair!r}")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            raise ValueError(f"--policy-kwargs {key}: {value!r} is not a Python literal") from None
-    return out
-
-
 def _run_child(
     preset: str,
     config: str,
@@ -287,7 +274,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     try:
-        policy_kwargs = _parse_policy_kwargs(args.policy_kwargs or [])
+        policy_kwargs = key_values(args.policy_kwargs or [], "--policy-kwargs")
     except ValueError as err:
         parser.error(str(err))
 

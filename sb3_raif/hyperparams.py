@@ -7,9 +7,12 @@ module sits below all three, so none of them imports another for it.
 
 from __future__ import annotations
 
+import ast
+from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
-__all__ = ["HYPERPARAMS_DIR", "hyperparams_block", "hyperparams_file"]
+__all__ = ["HYPERPARAMS_DIR", "hyperparams_block", "hyperparams_file", "key_values"]
 
 #: The folder of the hyperparameter files that come with the package.
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "zoo" / "hyperparams"
@@ -38,3 +41,25 @@ def hyperparams_block(conf_file: str | Path, env_id: str) -> dict:
     with open(conf_file) as handle:
         blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
     return dict(blocks.get(env_id, blocks.get("default", {})) or {})
+
+
+def key_values(pairs: Iterable[str], what: str = "arguments") -> dict[str, Any]:
+    """``["batch_size=8", "acting_latent='mode'"]`` to ``{"batch_size": 8, "acting_latent": "mode"}``:
+    command-line overrides, each value a Python literal (as the yml files' values are).
+
+    :param what: names the overrides in an error (e.g. ``"--policy-kwargs"``)
+    :raises ValueError: a pair without ``=``, a key that is not a Python name, or a value that is
+        not a literal (a string needs its quotes: ``name='mode'``)
+    """
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.isidentifier():
+            raise ValueError(f"{what}: expected KEY=VALUE, got {pair!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            raise ValueError(
+                f"{what}: {key}={value!r} is not a Python literal (quote a string: {key}='...')"
+            ) from None
+    return out

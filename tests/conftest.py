@@ -3,9 +3,14 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
+import importlib.util
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 class Pumping(gym.ActionWrapper):
@@ -37,3 +42,18 @@ def mountain_car_seed_data(tmp_path_factory):
             "sb3_raif/PixelMountainCar-v0", "heuristic", 200, "sb3_raif/mountain-car-expert-v0", seed=0
         )
     return root
+
+
+@pytest.fixture
+def load_script():
+    """``load_script("benchmarks/speed.py")``: a script of the repository imported as a module."""
+
+    def load(relative: str):
+        path = REPO / relative
+        spec = importlib.util.spec_from_file_location(path.stem.replace("-", "_"), path)
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

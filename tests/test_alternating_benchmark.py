@@ -2,39 +2,29 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import re
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "alternating.py"
+SCRIPT = "benchmarks/alternating.py"
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("alternating_benchmark", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_a_setting_is_a_label_and_literal_values_split_into_raif_and_policy_arguments():
-    bench = _load()
+def test_a_setting_is_a_label_and_literal_values_split_into_raif_and_policy_arguments(load_script):
+    bench = load_script(SCRIPT)
     label, values = bench.parse_setting("8 x 64, mode: batch_size=8 acting_latent='mode'")
     assert label == "8 x 64, mode" and values == {"batch_size": 8, "acting_latent": "mode"}
     assert bench.split_arguments(values) == ({"batch_size": 8}, {"acting_latent": "mode"})
 
 
 @pytest.mark.parametrize("text", ["batch_size=8", ": batch_size=8", "b: batch_size", "b: batch_size=eight"])
-def test_a_bad_setting_says_what_was_expected(text):
+def test_a_bad_setting_says_what_was_expected(text, load_script):
     with pytest.raises(ValueError, match=r"setting|LABEL: KEY=VALUE"):
-        _load().parse_setting(text)
+        load_script(SCRIPT).parse_setting(text)
 
 
-def test_the_settings_alternate_and_the_table_gives_ratios_to_the_first(capsys, tmp_path):
-    bench = _load()
+def test_the_settings_alternate_and_the_table_gives_ratios_to_the_first(capsys, tmp_path, load_script):
+    bench = load_script(SCRIPT)
     out_json = tmp_path / "times.json"
     bench.main(
         ["a: batch_size=2", "b: batch_size=4 preference_decoder=False", "--preset", "debug",
@@ -47,7 +37,7 @@ def test_the_settings_alternate_and_the_table_gives_ratios_to_the_first(capsys, 
     assert [len(r["seconds"]) for r in rows] == [2, 2] and all(s > 0 for r in rows for s in r["seconds"])
 
 
-def test_the_script_refuses_a_bad_setting_with_a_usage_error(capsys):
+def test_the_script_refuses_a_bad_setting_with_a_usage_error(capsys, load_script):
     with pytest.raises(SystemExit):
-        _load().main(["no colon here"])
+        load_script(SCRIPT).main(["no colon here"])
     assert "LABEL: KEY=VALUE" in capsys.readouterr().err

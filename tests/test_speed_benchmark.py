@@ -2,33 +2,23 @@
 
 from __future__ import annotations
 
-import importlib.util
 import re
-from pathlib import Path
 
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed.py"
+SCRIPT = "benchmarks/speed.py"
 
 
-def _load():
-    spec = importlib.util.spec_from_file_location("speed_benchmark", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_median_row_takes_the_median_of_every_number():
-    speed = _load()
+def test_median_row_takes_the_median_of_every_number(load_script):
+    speed = load_script(SCRIPT)
     rows = [dict(config="fast", update_ms=v, act_ms=2 * v, batch=4) for v in (3.0, 1.0, 2.0)]
     row = speed._median_row(rows)
     assert row["update_ms"] == 2.0 and row["act_ms"] == 4.0 and row["batch"] == 4
     assert row["runs"] == rows
 
 
-def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_path):
-    speed = _load()
+def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_path, load_script):
+    speed = load_script(SCRIPT)
     out_json = tmp_path / "speed.json"
     argv = [
         "--presets",
@@ -59,14 +49,14 @@ def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_pat
 
 
 @pytest.mark.parametrize("pair", ["preference_decoder", "2=True", "stride=four"])
-def test_speed_script_names_a_bad_policy_argument(pair, capsys):
-    speed = _load()
+def test_speed_script_names_a_bad_policy_argument(pair, capsys, load_script):
+    speed = load_script(SCRIPT)
     with pytest.raises(SystemExit):
         speed.main(["--presets", "debug", "--policy-kwargs", pair])
     assert "--policy-kwargs" in capsys.readouterr().err
 
 
-def test_speed_script_rejects_an_unknown_configuration():
-    speed = _load()
+def test_speed_script_rejects_an_unknown_configuration(load_script):
+    speed = load_script(SCRIPT)
     with pytest.raises(SystemExit):
         speed.main(["--_child", "turbo", "--presets", "debug"])

@@ -122,3 +122,19 @@ def test_a_sequence_longer_than_an_episode_warns():
     env = gym.make("sb3_raif_tests/Short-v0")
     with pytest.warns(UserWarning, match="longer than an episode can fill"):
         RAIF("MultiCamPolicy", env, **SMALL, sequence_length=20)
+
+
+def test_command_line_overrides_are_python_literals_and_bad_ones_say_what_was_expected():
+    from sb3_raif.hyperparams import key_values
+
+    assert key_values(["batch_size=8", "acting_latent='mode'", "decoder=None"]) == {
+        "batch_size": 8,
+        "acting_latent": "mode",
+        "decoder": None,
+    }
+    with pytest.raises(ValueError, match=r"--policy-kwargs: expected KEY=VALUE, got 'stride'"):
+        key_values(["stride"], "--policy-kwargs")
+    with pytest.raises(ValueError, match="expected KEY=VALUE"):
+        key_values(["2x=1"])
+    with pytest.raises(ValueError, match=r"acting_latent='mode' is not a Python literal \(quote a string"):
+        key_values(["acting_latent=mode"])
