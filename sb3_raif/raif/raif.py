@@ -327,7 +327,7 @@ class RAIF(OffPolicyAlgorithm):
                 f"({self.sequence_length}): the first update needs one full sequence in the buffer"
             )
         self._check_policy_kwargs()
-        if self._loading:
+        if getattr(self, "_loading", False):
             # Files saved before the auxiliary preference decoder was on by default (with CRSPP)
             # name it only where the user turned it on: the others were trained without one.
             self.policy_kwargs.setdefault("preference_decoder", False)
