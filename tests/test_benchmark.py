@@ -19,9 +19,11 @@ from sb3_raif.zoo.report import (
 from sb3_raif.zoo.runner import DONE_FILE, TIMING_FILE, _monitor_keywords, run, run_dir, trim_monitors
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
+# Train ratio 8: an update per 4 env steps. These tests check the runs' files, resumes and reports,
+# not learning; at 32 the updates took a third of the file's time.
 DEBUG = {
     "preset": "debug", "batch_size": 4, "sequence_length": 8, "imagination_horizon": 3,
-    "learning_starts": 64, "train_ratio": 32, "buffer_size": 2000,
+    "learning_starts": 64, "train_ratio": 8, "buffer_size": 2000,
 }  # fmt: skip
 
 
