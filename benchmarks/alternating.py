@@ -54,8 +54,7 @@ def build(values: dict[str, Any], preset: str, seed: int, fill: int):
     """A RAIF of one setting on pixel mountain car with ``fill`` random steps in its buffer."""
     import gymnasium as gym
 
-    import sb3_raif  # noqa: F401
-    from sb3_raif import RAIF
+    from sb3_raif import RAIF  # also registers the envs
 
     raif_kwargs, policy_kwargs = split_arguments(values)
     model = RAIF(

@@ -2,7 +2,6 @@
 committed data or on a small trained agent, and none reaches into a private name of the package."""
 
 import ast
-import importlib.util
 import re
 from pathlib import Path
 
@@ -17,12 +16,8 @@ DATA = "sb3_raif/mountain-car-expert-v0"
 FAST = dict(preset="debug", batch_size=4, sequence_length=8, learning_starts=64, buffer_size=3_000, seed=0)
 
 
-def _load(name: str):
-    path = ROOT / "experiments" / "mountain_car" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"experiments_{name}", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def _script(name: str) -> str:
+    return f"experiments/mountain_car/{name}.py"
 
 
 def _private_names(path: Path) -> list[str]:
@@ -56,8 +51,8 @@ def test_private_name_check_catches_one(tmp_path):
     assert _private_names(probe) == ["probe.py:1: _hidden", "probe.py:2: _objective_fn"]
 
 
-def test_every_run_reproduces_the_committed_table():
-    every_run = _load("every_run")
+def test_every_run_reproduces_the_committed_table(load_script):
+    every_run = load_script(_script("every_run"))
     committed = (ROOT / "docs" / "results" / "mountain_car" / "every_run.md").read_text()
     table = every_run.table()
     assert table in committed
@@ -79,8 +74,8 @@ def small_agent(tmp_path_factory, mountain_car_seed_data):
     return str(folder / "model.zip"), str(folder / "buffer.pkl")
 
 
-def test_plateau_plays_resets_and_reads_g_along_held_episodes(small_agent, capsys):
-    _load("plateau").main(small_agent[0], resets=2, marks=([3, 6], [3]))
+def test_plateau_plays_resets_and_reads_g_along_held_episodes(small_agent, capsys, load_script):
+    load_script(_script("plateau")).main(small_agent[0], resets=2, marks=([3, 6], [3]))
     out = capsys.readouterr().out
     assert re.search(r"### mode: [0-2]/2 solved", out) and re.search(r"### sampled: [0-2]/2 solved", out)
     rows = _table_rows(out)
@@ -92,16 +87,16 @@ def test_plateau_plays_resets_and_reads_g_along_held_episodes(small_agent, capsy
     assert all(float(r[1]) < -0.585 for r in returns[:2]) and float(returns[2][1]) > -0.5
 
 
-def test_actor_std_reads_the_actor_along_mode_episodes(small_agent, capsys):
-    _load("actor_std").main([small_agent[0]], n=2)
+def test_actor_std_reads_the_actor_along_mode_episodes(small_agent, capsys, load_script):
+    load_script(_script("actor_std")).main([small_agent[0]], n=2)
     (row,) = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
     std, _mean, first_std, p_right = (float(c) for c in row[1:])
     assert 0.0 < std <= 1.0 and 0.0 < first_std <= 1.0  # the actor's std bounds
     assert 0.0 <= p_right <= 1.0
 
 
-def test_latent_draw_counts_every_combination(small_agent, capsys):
-    latent_draw = _load("latent_draw")
+def test_latent_draw_counts_every_combination(small_agent, capsys, load_script):
+    latent_draw = load_script(_script("latent_draw"))
     latent_draw.main([small_agent[0], "--resets", "2"])
     draws, spread = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
     assert len(draws) == 1 + len(latent_draw.COMBINATIONS)
@@ -110,8 +105,8 @@ def test_latent_draw_counts_every_combination(small_agent, capsys):
     assert 0.0 <= entropy <= of_uniform + 1e-6
 
 
-def test_critic_fit_trains_fresh_critics_on_replayed_returns(small_agent, capsys):
-    critic_fit = _load("critic_fit")
+def test_critic_fit_trains_fresh_critics_on_replayed_returns(small_agent, capsys, load_script):
+    critic_fit = load_script(_script("critic_fit"))
     critic_fit.main(*small_agent, steps=(0, 1, 3))
     rows = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "critic"]
     assert [(r[0], float(r[1])) for r in rows] == critic_fit.RUNS
