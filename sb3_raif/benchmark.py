@@ -11,6 +11,7 @@ Without ``--address`` Ray starts inside this process's machine (its embedded def
 joins that cluster (``auto`` for the local cluster of ``ray start``). Each run is
 :func:`sb3_raif.zoo.runner.run` in ``<out>/<algo>/<env name>_<seed>/`` (rl-zoo3's layout): a finished
 run (its ``done.json``) is skipped on rerun, an interrupted one resumes from its newest checkpoint,
+one finished with fewer env steps than ``--steps`` goes on from its end (to try a larger budget),
 and a failed run is retried once (Ray's task retry, which resumes too) and reported while the others
 go on. One line of progress per finished run. The seed data of every env is made once, before the
 runs start (so parallel runs never record it twice).
@@ -91,7 +92,7 @@ def run_benchmark(
     """
     import ray
 
-    from sb3_raif.zoo.runner import DONE_FILE, run_dir
+    from sb3_raif.zoo.runner import DONE_FILE, check_carry_on, finished_run, run_dir
 
     hyperparams = hyperparams or {}
     specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command)
@@ -99,11 +100,13 @@ def run_benchmark(
     pending_specs = []
     for spec in specs:
         folder = run_dir(spec["log_folder"], spec["algo"], spec["env_id"], spec["seed"])
-        if (folder / DONE_FILE).exists():
+        if finished_run(folder, spec["steps"]) is not None:
             results.append({**_key(spec), "status": "skipped"})
             log(f"[{len(results)}/{len(specs)}] skipped {_name(spec)}: finished before ({folder})")
-        else:
-            pending_specs.append(spec)
+            continue
+        if (folder / DONE_FILE).exists():
+            check_carry_on(folder, spec["steps"])  # before any run starts: a clear error, not a failed task
+        pending_specs.append(spec)
     if not pending_specs:
         return results
     _prepare_seed_data(algos, envs, hyperparams)
@@ -144,7 +147,9 @@ def _done_line(done: dict[str, Any]) -> str:
     # The run's own training time (done.json), not the task's time since submission, which on a
     # machine that runs one task at a time includes the wait for the runs before it.
     line = f"{done['num_timesteps']} steps, {done['wall_time_s']:.0f} s of training"
-    if done.get("resumed_from"):
+    if done.get("extended_from"):
+        line += f" (carried on from {done['extended_from']})"
+    elif done.get("resumed_from"):
         total = done.get("wall_time_total_s")
         line += f" (resumed at {done['resumed_from']}" + (f"; {total:.0f} s in all)" if total else ")")
     return line
@@ -197,10 +202,14 @@ def main(argv: list[str] | None = None) -> int:
     except (FileNotFoundError, SyntaxError, NameError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    results = run_benchmark(
-        algos, envs, args.seeds, args.steps, args.out, args.address, args.cpus_per_run,
-        args.gpus_per_run, hyperparams, args.checkpoint_freq, command=command,
-    )  # fmt: skip
+    try:
+        results = run_benchmark(
+            algos, envs, args.seeds, args.steps, args.out, args.address, args.cpus_per_run,
+            args.gpus_per_run, hyperparams, args.checkpoint_freq, command=command,
+        )  # fmt: skip
+    except ValueError as error:  # a finished run that cannot go on to --steps
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     failed = [r for r in results if r["status"] == "failed"]
     finished = len(results) - len(failed)
     print(f"{finished} of {len(results)} runs finished; report: python -m sb3_raif.report {args.out}")

@@ -54,7 +54,8 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
         folder = run_dir(out, result["algo"], ENV_ID, result["seed"])
         assert (folder / "sb3_raif-PixelMountainCar-v0.zip").exists()
         assert json.loads((folder / DONE_FILE).read_text())["num_timesteps"] == 250
-        assert [p.name for p in folder.glob("rl_model_*_steps.zip")] == ["rl_model_200_steps.zip"]
+        # the checkpoint at 200 steps gave way to the one at the run's end, to go on from
+        assert [p.name for p in folder.glob("rl_model_*_steps.zip")] == ["rl_model_250_steps.zip"]
     assert {(r.algo, r.seed) for r in find_runs(out)} == {
         ("raif", 0),
         ("raif", 1),
@@ -90,6 +91,36 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     again = []
     results = run_benchmark(["raif", "dreamer"], [ENV_ID], 2, 250, str(out), log=again.append)
     assert {r["status"] for r in results} == {"skipped"} and len(again) == 4
+
+    # a larger budget carries a finished run on from its end; its first 250 steps stay as they were
+    folder = run_dir(out, "raif", ENV_ID, 0)
+    before, first = read_monitor_episodes(folder), json.loads((folder / DONE_FILE).read_text())
+    lines = []
+    (done,) = run_benchmark(
+        ["raif"], [ENV_ID], 1, 350, str(out), hyperparams={"*": DEBUG}, checkpoint_freq=100, log=lines.append
+    )
+    assert done["status"] == "done" and done["num_timesteps"] == 350
+    assert done["extended_from"] == 250 and done["resumed_from"] == 250 and "carried on from 250" in lines[0]
+    assert json.loads((folder / "done_250_steps.json").read_text()) == first
+    assert json.loads((folder / DONE_FILE).read_text())["num_timesteps"] == 350
+    after = read_monitor_episodes(folder)
+    n = len(before["return"])
+    assert len(after["return"]) > n and all(np.array_equal(after[k][:n], before[k]) for k in before)
+    assert done["wall_time_total_s"] == pytest.approx(first["wall_time_s"] + done["wall_time_s"], abs=1.0)
+    (run_log,) = [r for r in find_runs(out) if (r.algo, r.seed) == ("raif", 0)]
+    assert run_log.finished
+
+
+def test_a_finished_run_without_its_end_checkpoint_cannot_go_on(tmp_path, capsys):
+    folder = run_dir(tmp_path, "raif", ENV_ID, 0)
+    folder.mkdir(parents=True)
+    (folder / DONE_FILE).write_text(json.dumps({"num_timesteps": 300}))
+    (folder / "rl_model_200_steps.zip").write_bytes(b"")  # made before runs checkpointed their end
+    assert run_benchmark(["raif"], [ENV_ID], 1, 300, str(tmp_path))[0]["status"] == "skipped"
+    assert benchmark_main(["--algos", "raif", "--envs", ENV_ID, "--steps", "400", "--out", str(tmp_path)]) == 2
+    error = capsys.readouterr().err
+    assert "finished at 300 env steps and cannot go on to 400" in error and "rl_model_200_steps.zip" in error
+    assert (folder / DONE_FILE).exists(), "the finished run is left as it was"
 
 
 def _killed_at_first_checkpoint(monkeypatch, out, where: str):

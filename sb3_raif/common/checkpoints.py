@@ -98,6 +98,8 @@ class KeepLastCheckpoints(CheckpointCallback):
     :param keep_last: number of checkpoints kept (>= 1)
     :param verbose: verbosity
     :param on_save: called with ``num_timesteps`` after each complete save (and its pruning)
+    :param save_at_end: also save when training ends off the ``save_freq`` grid, so the newest
+        checkpoint is the trained model itself and a finished run can be carried on from it
     """
 
     def __init__(
@@ -110,12 +112,14 @@ class KeepLastCheckpoints(CheckpointCallback):
         keep_last: int = 2,
         verbose: int = 0,
         on_save: Callable[[int], None] | None = None,
+        save_at_end: bool = False,
     ):
         if keep_last < 1:
             raise ValueError(f"keep_last must be >= 1, got {keep_last}")
         super().__init__(save_freq, save_path, name_prefix, save_replay_buffer, save_vecnormalize, verbose)
         self.keep_last = int(keep_last)
         self.on_save = on_save
+        self.save_at_end = bool(save_at_end)
 
     def _on_step(self) -> bool:
         # SB3 calls on_step after env.step but before the step's transition enters the replay
@@ -135,6 +139,17 @@ class KeepLastCheckpoints(CheckpointCallback):
 
     def _on_training_end(self) -> None:
         self._on_rollout_end()
+        newest = list_checkpoints(self.save_path, self.name_prefix)
+        if self.save_at_end and (not newest or newest[-1].steps != self.num_timesteps):
+            # SB3's save runs when n_calls is a multiple of save_freq: every call is, at 1.
+            save_freq, self.save_freq = self.save_freq, 1
+            try:
+                super()._on_step()
+            finally:
+                self.save_freq = save_freq
+            self._prune()
+            if self.on_save is not None:
+                self.on_save(self.num_timesteps)
 
     def _prune(self) -> None:
         for old in list_checkpoints(self.save_path, self.name_prefix)[: -self.keep_last]:

@@ -41,14 +41,16 @@ class ZooRun:
     @property
     def finished(self) -> bool:
         """The run reached its budget: the benchmark's ``done.json`` (kept with the small log files
-        when the models are not) or rl-zoo3's final model ``<env name>.zip``."""
+        when the models are not) or rl-zoo3's final model ``<env name>.zip``; not while the
+        benchmark carries it on to a larger budget (its old ``done.json`` set aside, no new one)."""
         from huggingface_sb3 import EnvironmentName
 
-        from sb3_raif.zoo.runner import DONE_FILE
+        from sb3_raif.zoo.runner import DONE_FILE, extended_from
 
-        return (self.path / DONE_FILE).exists() or (
-            self.path / f"{EnvironmentName(self.env_id)}.zip"
-        ).exists()
+        if (self.path / DONE_FILE).exists():
+            return True
+        final_model = self.path / f"{EnvironmentName(self.env_id)}.zip"
+        return extended_from(self.path) is None and final_model.exists()
 
     @property
     def wall_time_s(self) -> float | None:

@@ -6,7 +6,10 @@ envs, Monitor logs and saving) in ``<log_folder>/<algo>/<env name>_<seed>/``, rl
 It checkpoints every ``checkpoint_freq`` steps (:class:`~sb3_raif.common.checkpoints.KeepLastCheckpoints`,
 the replay buffer included), and
 
-* skips a run whose ``done.json`` exists (a finished run),
+* skips a run whose ``done.json`` exists with at least ``steps`` env steps (a finished run),
+* carries a finished run on to a larger ``steps`` from the checkpoint it finished with (every run
+  checkpoints its end): its ``done.json`` becomes ``done_<steps>_steps.json`` and the new one says
+  ``extended_from``, so the same sweep with a larger ``--steps`` extends every seed,
 * resumes an interrupted run from its newest checkpoint: model, replay buffer and counters, then
   ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to,
   after the rows of the episodes that ended past the checkpoint are cut from it (those steps are
@@ -22,13 +25,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import re
 import time
 from pathlib import Path
 from typing import Any
 
 from sb3_raif.common.atomic import atomic_path, atomic_write_text
 
-__all__ = ["DONE_FILE", "run", "run_dir", "trim_monitors"]
+__all__ = ["DONE_FILE", "check_carry_on", "finished_run", "run", "run_dir", "trim_monitors"]
 
 #: Written into a run's folder when it has finished (its budget, wall time, checkpoint resumes).
 DONE_FILE = "done.json"
@@ -42,6 +47,47 @@ def run_dir(log_folder: str | Path, algo: str, env_id: str, seed: int) -> Path:
     from huggingface_sb3 import EnvironmentName
 
     return Path(log_folder) / algo / f"{EnvironmentName(env_id)}_{seed}"
+
+
+def finished_run(folder: str | Path, steps: int) -> dict[str, Any] | None:
+    """The ``done.json`` of the run in ``folder`` if it has trained at least ``steps`` env steps."""
+    path = Path(folder) / DONE_FILE
+    if not path.exists():
+        return None
+    done = json.loads(path.read_text())
+    reached = done.get("num_timesteps", done.get("steps"))
+    return done if reached is None or int(reached) >= steps else None  # None: made by hand, unknown
+
+
+def extended_from(folder: str | Path) -> int | None:
+    """The env steps a run had finished at before it was carried on (its newest
+    ``done_<steps>_steps.json``), or None for a run never extended."""
+    found = [int(m.group(1)) for p in Path(folder).glob("done_*_steps.json")
+             if (m := re.fullmatch(r"done_(\d+)_steps\.json", p.name))]  # fmt: skip
+    return max(found) if found else None
+
+
+def check_carry_on(folder: str | Path, steps: int) -> None:
+    """Raise ``ValueError`` unless the finished run in ``folder`` can go on to ``steps`` env steps:
+    it needs the checkpoint of its end to go on from (with the replay buffer where it has one)."""
+    from sb3_raif.common.checkpoints import latest_checkpoint
+
+    finished = int(json.loads((Path(folder) / DONE_FILE).read_text())["num_timesteps"])
+    checkpoint = latest_checkpoint(folder, CHECKPOINT_PREFIX, need_replay_buffer=False)
+    if checkpoint is None or checkpoint.steps != finished:
+        raise ValueError(
+            f"{folder} finished at {finished:,} env steps and cannot go on to {steps:,}: it has no "
+            f"checkpoint {CHECKPOINT_PREFIX}_{finished}_steps.zip (newest: "
+            f"{checkpoint.model.name if checkpoint else 'none'}; runs made before checkpoints at "
+            "the end have none). Ask for at most the steps it has, or train it again in a new folder."
+        )
+
+
+def _carry_on(folder: Path, steps: int) -> None:
+    """Set a finished run's ``done.json`` aside (as ``done_<steps>_steps.json``) to go on from its end."""
+    check_carry_on(folder, steps)
+    finished = int(json.loads((folder / DONE_FILE).read_text())["num_timesteps"])
+    os.replace(folder / DONE_FILE, folder / f"done_{finished}_steps.json")
 
 
 def _monitor_keywords(folder: Path, env_id: str, resuming: bool) -> tuple[str, ...]:
@@ -115,7 +161,7 @@ def run(
     verbose: int = 0,
     command: str | None = None,
 ) -> dict[str, Any]:
-    """Train (or resume, or skip) one run; return the contents of its ``done.json``.
+    """Train (or resume, or carry on, or skip) one run; return the contents of its ``done.json``.
 
     :param algo: ``raif``, ``dreamer`` or any rl-zoo3 algorithm (``ppo``, ``sac``, ...)
     :param env_id: a registered env id with a block in the algorithm's hyperparameter file
@@ -139,8 +185,11 @@ def run(
 
     register_algos()
     folder = run_dir(log_folder, algo, env_id, seed)
+    done_before = finished_run(folder, steps)
+    if done_before is not None:
+        return done_before
     if (folder / DONE_FILE).exists():
-        return json.loads((folder / DONE_FILE).read_text())
+        _carry_on(folder, steps)
     conf = str(conf_file or hyperparams_file(algo))
     overrides = dict(hyperparams or {})
     checkpoint = latest_checkpoint(folder, CHECKPOINT_PREFIX, need_replay_buffer=False)
@@ -192,6 +241,7 @@ def run(
         save_replay_buffer=has_buffer,
         keep_last=1,
         on_save=record_time,
+        save_at_end=True,
     )
     remaining = steps - (model.num_timesteps if checkpoint is not None else 0)
     model.learn(remaining, callback=[*manager.callbacks, saver], reset_num_timesteps=checkpoint is None)
@@ -205,6 +255,7 @@ def run(
         "steps": steps,
         "num_timesteps": int(model.num_timesteps),
         "resumed_from": checkpoint.steps if checkpoint is not None else None,
+        "extended_from": extended_from(folder),
         "wall_time_s": round(this_attempt, 1),  # of this attempt (the last, when resumed)
         # over all attempts up to the checkpoint resumed from, plus this one (None: not recorded)
         "wall_time_total_s": None if before is None else round(before + this_attempt, 1),
