@@ -117,7 +117,8 @@ def test_a_finished_run_without_its_end_checkpoint_cannot_go_on(tmp_path, capsys
     (folder / DONE_FILE).write_text(json.dumps({"num_timesteps": 300}))
     (folder / "rl_model_200_steps.zip").write_bytes(b"")  # made before runs checkpointed their end
     assert run_benchmark(["raif"], [ENV_ID], 1, 300, str(tmp_path))[0]["status"] == "skipped"
-    assert benchmark_main(["--algos", "raif", "--envs", ENV_ID, "--steps", "400", "--out", str(tmp_path)]) == 2
+    argv = ["--algos", "raif", "--envs", ENV_ID, "--steps", "400", "--out", str(tmp_path)]
+    assert benchmark_main(argv) == 2
     error = capsys.readouterr().err
     assert "finished at 300 env steps and cannot go on to 400" in error and "rl_model_200_steps.zip" in error
     assert (folder / DONE_FILE).exists(), "the finished run is left as it was"

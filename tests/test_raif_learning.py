@@ -62,7 +62,7 @@ def test_smoke_learns_pixel_mountain_car(tmp_path):
 
 
 def test_replay_buffer_save_load(tmp_path):
-    small = dict(preset="debug", learning_starts=64, seed=0, buffer_size=2_000)
+    small = dict(preset="debug", learning_starts=64, train_ratio=8, seed=0, buffer_size=2_000)
     model = RAIF("MultiCamPolicy", ENV_ID, **small)
     model.learn(150)
     path = tmp_path / "buffer.pkl"

@@ -50,10 +50,10 @@ def test_all_parts_on_by_default_and_logged():
 
 
 def test_successful_episodes_reach_the_positive_buffer_and_are_sampled():
-    model = learn(2000, env=Pumping(gym.make(ENV_ID)), train_ratio=8)
+    model = learn(400, env=Pumping(gym.make(ENV_ID)), train_ratio=8)
     buffer = model.replay_buffer
     revision = model.self_revision_callback
-    assert revision.episodes >= 3 and revision.successful_episodes == revision.episodes
+    assert revision.episodes >= 3 and revision.successful_episodes == revision.episodes, revision.episodes
     assert buffer.positive_episodes == revision.episodes
     assert buffer.positive.size() > 0
     # Labels: the rows of M carry positive rates near the goal, and M+ was sampled.

@@ -124,7 +124,8 @@ print(json.dumps(_state(model)))
 
 
 def test_save_and_load_keep_every_counter_and_state_in_a_fresh_process(tmp_path, pumping_env):
-    model = RAIF("MultiCamPolicy", pumping_env(), **{**FAST, "buffer_size": 6000})
+    # the expert solves every episode, so M+ fills whatever the agent learns: a quarter of FAST's updates
+    model = RAIF("MultiCamPolicy", pumping_env(), **{**FAST, "buffer_size": 6000, "train_ratio": 8})
     model.set_logger(configure(None, ["csv"]))
     model.learn(450)  # several successful episodes: M+ fills and is sampled
     assert model.replay_buffer.positive.size() > 0

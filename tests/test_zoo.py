@@ -16,7 +16,7 @@ from sb3_raif.zoo.__main__ import main, with_defaults
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 DEBUG = [
     "-params", "preset:'debug'", "batch_size:4", "sequence_length:8", "imagination_horizon:3",
-    "learning_starts:64", "train_ratio:32", "buffer_size:2000",
+    "learning_starts:64", "train_ratio:8", "buffer_size:2000",
 ]  # fmt: skip
 
 
@@ -208,4 +208,6 @@ def test_continue_from_a_checkpoint_loads_its_replay_buffer(workdir, capsys):
     continued = RAIF.load(
         _run_dir("raif").with_name("sb3_raif-PixelMountainCar-v0_2") / "sb3_raif-PixelMountainCar-v0.zip"
     )
-    assert continued._n_updates_done > 200 - 64, "the continued run kept the counters and trained on"
+    at_checkpoint = RAIF.load(checkpoint.model)._n_updates_done
+    assert at_checkpoint > 0
+    assert continued._n_updates_done > at_checkpoint, "the continued run kept the counters and trained on"
