@@ -348,7 +348,7 @@ def test_without_the_positive_buffer_the_plain_buffer_is_built():
 def test_plain_buffer_learns_and_labels_episodes():
     env = gym.make(ENV_ID)
     model = RAIF(
-        "MultiCamPolicy", env, preset="debug", learning_starts=64, train_ratio=32, buffer_size=1000,
+        "MultiCamPolicy", env, preset="debug", learning_starts=64, train_ratio=8, buffer_size=1000,
         use_positive_buffer=False, seed=0,
     )  # fmt: skip
     model.learn(220)

@@ -9,7 +9,7 @@ import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
-FAST = dict(preset="debug", learning_starts=64, train_ratio=32, buffer_size=5_000, seed=0)
+FAST = dict(preset="debug", learning_starts=64, train_ratio=8, buffer_size=5_000, seed=0)
 
 
 class Pumping(gym.ActionWrapper):
@@ -50,7 +50,7 @@ def test_all_parts_on_by_default_and_logged():
 
 
 def test_successful_episodes_reach_the_positive_buffer_and_are_sampled():
-    model = learn(400, env=Pumping(gym.make(ENV_ID)), train_ratio=8)
+    model = learn(400, env=Pumping(gym.make(ENV_ID)))
     buffer = model.replay_buffer
     revision = model.self_revision_callback
     assert revision.episodes >= 3 and revision.successful_episodes == revision.episodes, revision.episodes
