@@ -22,13 +22,12 @@ setting; ``--json`` writes the per-update times too.
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import statistics
 import time
 from typing import Any
 
-from sb3_raif.hyperparams import key_values
+from sb3_raif.hyperparams import key_values, split_arguments
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
@@ -42,21 +41,12 @@ def parse_setting(text: str) -> tuple[str, dict[str, Any]]:
     return label.strip(), values
 
 
-def split_arguments(values: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The RAIF constructor's arguments and the rest (the policy's)."""
-    from sb3_raif import RAIF
-
-    own = set(inspect.signature(RAIF.__init__).parameters) - {"self", "policy", "env", "policy_kwargs"}
-    return {k: v for k, v in values.items() if k in own}, {k: v for k, v in values.items() if k not in own}
-
-
 def build(values: dict[str, Any], preset: str, seed: int, fill: int):
     """A RAIF of one setting on pixel mountain car with ``fill`` random steps in its buffer."""
     import gymnasium as gym
 
     from sb3_raif import RAIF  # also registers the envs
 
-    raif_kwargs, policy_kwargs = split_arguments(values)
     model = RAIF(
         "MultiCamPolicy",
         gym.make(ENV_ID),
@@ -64,8 +54,7 @@ def build(values: dict[str, Any], preset: str, seed: int, fill: int):
         seed=seed,
         learning_starts=fill,
         buffer_size=2 * fill,
-        policy_kwargs=policy_kwargs,
-        **raif_kwargs,
+        **split_arguments(values),  # RAIF's own arguments, preset_kwargs and policy_kwargs
     )
     model.learn(fill)  # random actions only (the same seed gives every setting the same data)
     model.policy.set_training_mode(True)

@@ -49,7 +49,7 @@ import sys
 import time
 from typing import Any
 
-from sb3_raif.hyperparams import key_values
+from sb3_raif.hyperparams import key_values, split_arguments
 
 _FAST = dict(precision="auto", fused_kernels=True, tune_cpu=True)
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -93,7 +93,8 @@ def measure(
     import sb3_raif  # noqa: F401
     from sb3_raif import RAIF
 
-    kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}))
+    # --policy-kwargs as RAIF takes them: the preset fields in preset_kwargs, the rest in policy_kwargs
+    kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}), **split_arguments(policy_kwargs or {}))
     if batch_size is not None:
         kwargs["batch_size"] = batch_size
     if sequence_length is not None:
@@ -107,7 +108,6 @@ def measure(
         seed=seed,
         learning_starts=fill,
         buffer_size=20_000,
-        policy_kwargs=policy_kwargs,
         **kwargs,
     )
     model.learn(fill)  # random actions only: fills the buffer, no update yet
@@ -268,7 +268,7 @@ def main(argv: list[str] | None = None) -> None:
         nargs="+",
         default=None,
         metavar="KEY=VALUE",
-        help="policy arguments, e.g. preference_decoder=True (values are Python literals)",
+        help="policy arguments or preset fields, e.g. preference_decoder=True kl_dyn=0.4 (Python literals)",
     )
     parser.add_argument("--json", default=None, help="also write all results to this JSON file")
     parser.add_argument("--_child", default=None, help=argparse.SUPPRESS)

@@ -36,6 +36,7 @@ DEFAULT_STEPS = 10_000
 #: the keys of a raif.yml block that are RAIF constructor arguments
 ZOO_ARGUMENTS = (
     "preset",
+    "preset_kwargs",
     "batch_size",
     "sequence_length",
     "imagination_horizon",
@@ -80,7 +81,7 @@ def _train(out: Path, dataset: str, steps: int, preset: str | None, seed: int, a
     # The auxiliary preference decoder renders the goal images; the agent learns as without it.
     policy_kwargs["preference_decoder"] = True
     if actor_dist is not None:
-        policy_kwargs["actor_dist"] = actor_dist
+        arguments["preset_kwargs"] = {**arguments.get("preset_kwargs", {}), "actor_dist": actor_dist}
     settings = {**arguments, "policy_kwargs": policy_kwargs}
     model_path, state_path = out / "raif_mountain_car.zip", out / "raif_mountain_car.json"
     csv_path = out / "raif" / f"seed{seed}" / "episodes.csv"

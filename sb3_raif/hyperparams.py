@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["HYPERPARAMS_DIR", "hyperparams_block", "hyperparams_file", "key_values"]
+__all__ = ["HYPERPARAMS_DIR", "hyperparams_block", "hyperparams_file", "key_values", "split_arguments"]
 
 #: The folder of the hyperparameter files that come with the package.
 HYPERPARAMS_DIR = Path(__file__).resolve().parent / "zoo" / "hyperparams"
@@ -62,4 +62,28 @@ def key_values(pairs: Iterable[str], what: str = "arguments") -> dict[str, Any]:
             raise ValueError(
                 f"{what}: {key}={value!r} is not a Python literal (quote a string: {key}='...')"
             ) from None
+    return out
+
+
+def split_arguments(values: dict[str, Any], algo: type | None = None) -> dict[str, Any]:
+    """Flat ``KEY=VALUE`` settings (a benchmark's command line) as the keyword arguments of ``algo``
+    (default :class:`~sb3_raif.RAIF`): its own arguments as they are, the preset's fields in
+    ``preset_kwargs``, the rest in ``policy_kwargs`` (the policy checks them)."""
+    import inspect
+
+    from sb3_raif import RAIF
+    from sb3_raif.common.presets import PRESET_GROUPS
+
+    algo = RAIF if algo is None else algo
+    fields = {name for names in PRESET_GROUPS.values() for name in names}
+    # a subclass's own arguments and those it hands on to RAIF by keyword
+    classes = [cls for cls in algo.__mro__ if issubclass(cls, RAIF)]
+    own = {name for cls in classes for name in inspect.signature(cls).parameters}
+    own -= {"policy", "env", "kwargs"}
+    out: dict[str, Any] = {k: v for k, v in values.items() if k in own}
+    preset = {k: v for k, v in values.items() if k not in own and k in fields}
+    policy = {k: v for k, v in values.items() if k not in own and k not in fields}
+    for key, extra in (("preset_kwargs", preset), ("policy_kwargs", policy)):
+        if extra:
+            out[key] = {**out.get(key, {}), **extra}
     return out

@@ -10,11 +10,13 @@ import pytest
 SCRIPT = "benchmarks/alternating.py"
 
 
-def test_a_setting_is_a_label_and_literal_values_split_into_raif_and_policy_arguments(load_script):
+def test_a_setting_is_a_label_and_literal_values_split_into_raif_preset_and_policy_arguments(load_script):
     bench = load_script(SCRIPT)
-    label, values = bench.parse_setting("8 x 64, mode: batch_size=8 acting_latent='mode'")
-    assert label == "8 x 64, mode" and values == {"batch_size": 8, "acting_latent": "mode"}
-    assert bench.split_arguments(values) == ({"batch_size": 8}, {"acting_latent": "mode"})
+    label, values = bench.parse_setting("8 x 64, mode: batch_size=8 acting_latent='mode' kl_dyn=0.4")
+    assert label == "8 x 64, mode" and values == {"batch_size": 8, "acting_latent": "mode", "kl_dyn": 0.4}
+    assert bench.split_arguments(values) == {
+        "batch_size": 8, "preset_kwargs": {"kl_dyn": 0.4}, "policy_kwargs": {"acting_latent": "mode"},
+    }  # fmt: skip
 
 
 @pytest.mark.parametrize("text", ["batch_size=8", ": batch_size=8", "b: batch_size", "b: batch_size=eight"])

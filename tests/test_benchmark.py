@@ -95,6 +95,8 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     # a larger budget carries a finished run on from its end; its first 250 steps stay as they were
     folder = run_dir(out, "raif", ENV_ID, 0)
     before, first = read_monitor_episodes(folder), json.loads((folder / DONE_FILE).read_text())
+    timing = json.loads((folder / TIMING_FILE).read_text())  # the time up to the end checkpoint
+    assert timing["steps"] == 250
     lines = []
     (done,) = run_benchmark(
         ["raif"], [ENV_ID], 1, 350, str(out), hyperparams={"*": DEBUG}, checkpoint_freq=100, log=lines.append
@@ -106,7 +108,7 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     after = read_monitor_episodes(folder)
     n = len(before["return"])
     assert len(after["return"]) > n and all(np.array_equal(after[k][:n], before[k]) for k in before)
-    assert done["wall_time_total_s"] == pytest.approx(first["wall_time_s"] + done["wall_time_s"], abs=1.0)
+    assert done["wall_time_total_s"] == pytest.approx(timing["wall_time_s"] + done["wall_time_s"], abs=0.11)
     (run_log,) = [r for r in find_runs(out) if (r.algo, r.seed) == ("raif", 0)]
     assert run_log.finished
 

@@ -156,7 +156,7 @@ def test_objective_subtracts_the_scaled_information_gain(ig_scale, factor):
         fused_kernels=False,
         learning_starts=64,
         buffer_size=1000,
-        policy_kwargs=dict(ig_scale=ig_scale, ig_transition="entering"),
+        preset_kwargs=dict(ig_scale=ig_scale, ig_transition="entering"),
         seed=0,
     )
     policy = model.policy
@@ -172,10 +172,10 @@ def test_objective_subtracts_the_scaled_information_gain(ig_scale, factor):
     torch.testing.assert_close(g, -factor * ig)
 
 
-def _ig_policy(**policy_kwargs):
+def _ig_policy(**preset_kwargs):
     return RAIF(
         "MultiCamPolicy", ENV_ID, preset="debug", fused_kernels=False, learning_starts=64,
-        buffer_size=1000, policy_kwargs=policy_kwargs, seed=0,
+        buffer_size=1000, preset_kwargs=preset_kwargs, seed=0,
     ).policy  # fmt: skip
 
 
@@ -387,7 +387,7 @@ def test_a_model_saved_before_these_fields_keeps_its_training_semantics():
 def test_the_papers_critic_trains_saves_and_loads(tmp_path):
     model = RAIF(
         "MultiCamPolicy", ENV_ID, preset="debug", learning_starts=64, train_ratio=32, buffer_size=1000,
-        seed=0, policy_kwargs={"critic_loss": "mse"},
+        seed=0, preset_kwargs={"critic_loss": "mse"},
     )  # fmt: skip
     model.learn(100)
     critic = model.policy.behavior.critic

@@ -95,6 +95,8 @@ OLD_FILE = Path(__file__).parent / "data" / "raif_debug_saved_at_3d3084d.zip"
 def test_a_file_saved_before_it_was_on_by_default_loads_without_it(tmp_path):
     old = RAIF.load(OLD_FILE, env=gym.make(ENV_ID))
     assert old.policy.preference_decoder is None and old.policy.crspp is not None
+    # saved before preset_kwargs: none, and the preset it saved
+    assert old.preset_kwargs == {} and old.policy.preset.name == "debug"
     old.learn(8)  # and it runs
     model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(preference_decoder=False), **FAST)
     # what such a file holds: policy_kwargs without the key, no decoder weights

@@ -143,12 +143,3 @@ def test_self_revision_labels_episodes_of_every_env():
     for i in range(2):
         rows = model.replay_buffer.last_episode_rows(i)
         assert model.replay_buffer.get_extra(i, rows, "rho")[-1] == 1.0
-
-
-def test_preset_fields_through_policy_kwargs():
-    model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deter=48), imagination_horizon=2, **FAST)
-    assert model.policy.preset.deter == 48 and model.imagination_horizon == 2
-    assert model.policy.preset.imagination_horizon == 2
-    assert model.policy.world_model.rssm.deter_size == 48
-    with pytest.raises(ValueError, match="deter"):
-        RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(deterr=48), **FAST)

@@ -70,14 +70,70 @@ def test_unknown_preset_lists_the_valid_ones():
 
 @pytest.mark.parametrize("key", ["model_lr", "train_ratio", "deterr"])
 def test_unknown_or_dead_policy_kwargs_are_errors(key):
-    with pytest.raises(ValueError, match=rf"unknown policy_kwargs \['{key}'\].*accepted"):
+    with pytest.raises(
+        ValueError, match=rf"unknown policy_kwargs \['{key}'\]; the policy's arguments.*acting_latent"
+    ):
         RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: 1})
+
+
+def test_preset_kwargs_set_the_preset_fields():
+    model = RAIF(
+        "MultiCamPolicy", ENV_ID, **SMALL, preset_kwargs=dict(deter=48, kl_dyn=0.4), imagination_horizon=2
+    )
+    preset = model.policy.preset
+    assert (preset.deter, preset.kl_dyn, preset.imagination_horizon) == (48, 0.4, 2)
+    assert model.policy.world_model.rssm.deter_size == 48 and model.imagination_horizon == 2
+    assert "deter" not in model.policy_kwargs, "policy_kwargs hold the policy's own arguments"
+
+
+@pytest.mark.parametrize(
+    "preset_kwargs, error, match",
+    [
+        (dict(deterr=48), ValueError, r"unknown preset_kwargs \['deterr'\].*sizes: deter, stoch"),
+        (dict(acting_latent="mode"), ValueError, r"not preset fields \(policy arguments go in policy_kwargs"),
+        (
+            "dict(deter=48)",
+            TypeError,
+            r"must be a dict of preset fields, got str.*preset_kwargs: \{deter: 256\}",
+        ),
+    ],
+)
+def test_bad_preset_kwargs_say_what_was_expected(preset_kwargs, error, match):
+    with pytest.raises(error, match=match):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, preset_kwargs=preset_kwargs)
 
 
 @pytest.mark.parametrize("key", ["gamma", "batch_size", "actor_lr", "gae_lambda"])
-def test_constructor_values_cannot_also_come_from_policy_kwargs(key):
-    with pytest.raises(ValueError, match=rf"RAIF\({key}=\.\.\.\)"):
-        RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs={key: 1})
+def test_constructor_values_cannot_also_come_from_preset_kwargs(key):
+    with pytest.raises(ValueError, match=rf"\['{key}'\] are RAIF arguments.*RAIF\({key}=\.\.\.\)"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, preset_kwargs={key: 1})
+
+
+def test_preset_fields_in_policy_kwargs_still_work_with_a_warning():
+    # the way before preset_kwargs: the same preset, and the user's dict is left as it was
+    given = dict(deter=48, acting_latent="mode")
+    with pytest.warns(FutureWarning, match=r"pass RAIF\(preset_kwargs=dict\(deter=48\)\) instead"):
+        old_way = RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs=given)
+    new_way = RAIF(
+        "MultiCamPolicy",
+        ENV_ID,
+        **SMALL,
+        preset_kwargs=dict(deter=48),
+        policy_kwargs=dict(acting_latent="mode"),
+    )
+    assert old_way.policy.preset == new_way.policy.preset and old_way.preset_kwargs == {"deter": 48}
+    assert given == dict(deter=48, acting_latent="mode") and old_way.policy.acting_latent == "mode"
+    with pytest.raises(ValueError, match=r"\['deter'\] given in both preset_kwargs and policy_kwargs"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, preset_kwargs=dict(deter=48), policy_kwargs=dict(deter=48))
+    with pytest.warns(FutureWarning), pytest.raises(ValueError, match=r"RAIF\(gamma=\.\.\.\)"):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs=dict(gamma=0.9))
+
+
+def test_preset_kwargs_are_saved_and_loaded(tmp_path):
+    model = RAIF("MultiCamPolicy", ENV_ID, **SMALL, preset_kwargs=dict(deter=48))
+    model.save(tmp_path / "model.zip")
+    loaded = RAIF.load(tmp_path / "model.zip")
+    assert loaded.preset_kwargs == {"deter": 48} and loaded.policy.preset == model.policy.preset
 
 
 @pytest.mark.parametrize(
@@ -138,3 +194,22 @@ def test_command_line_overrides_are_python_literals_and_bad_ones_say_what_was_ex
         key_values(["2x=1"])
     with pytest.raises(ValueError, match=r"acting_latent='mode' is not a Python literal \(quote a string"):
         key_values(["acting_latent=mode"])
+
+
+def test_flat_settings_split_into_arguments_preset_kwargs_and_policy_kwargs():
+    from sb3_raif import DAIVPG
+    from sb3_raif.hyperparams import split_arguments
+
+    values = dict(batch_size=8, kl_dyn=0.4, acting_latent="mode", efe_precision=2.0)
+    assert split_arguments(values) == dict(
+        batch_size=8,
+        preset_kwargs={"kl_dyn": 0.4},
+        policy_kwargs={"acting_latent": "mode", "efe_precision": 2.0},
+    )
+    # a subclass's own arguments and RAIF's, which it takes by keyword
+    assert split_arguments(values, DAIVPG) == dict(
+        batch_size=8,
+        efe_precision=2.0,
+        preset_kwargs={"kl_dyn": 0.4},
+        policy_kwargs={"acting_latent": "mode"},
+    )

@@ -9,8 +9,9 @@ import yaml
 
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF, Dreamer
+from sb3_raif.common.presets import get_preset
 from sb3_raif.envs.suites import pixel_env_ids, state_env_ids
-from sb3_raif.zoo import HYPERPARAMS_DIR, hyperparams_file
+from sb3_raif.zoo import HYPERPARAMS_DIR, hyperparams_block, hyperparams_file
 from sb3_raif.zoo.__main__ import main, with_defaults
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
@@ -46,10 +47,20 @@ def test_every_registered_id_has_a_block():
         missing = [env_id for env_id in ids if env_id not in blocks]
         assert not missing, (algo, missing)
     raif = yaml.load((HYPERPARAMS_DIR / "raif.yml").read_text(), Loader=yaml.UnsafeLoader)
-    assert (raif[ENV_ID]["batch_size"], raif[ENV_ID]["sequence_length"]) == (16, 64)
+    # the batches and horizons are the presets' own (the blocks do not repeat them): the authors' settings
+    batches = {name: get_preset(name).group("batch") for name in ("tiny", "medium")}
+    assert raif[ENV_ID]["preset"] == "tiny" and batches["tiny"] == dict(
+        batch_size=16, sequence_length=64, imagination_horizon=8
+    )
     reach = raif["sb3_raif/MetaWorld-reach-v0"]
-    assert (reach["batch_size"], reach["sequence_length"], reach["preset"]) == (6, 20, "medium")
+    assert reach["preset"] == "medium" and batches["medium"] == dict(
+        batch_size=6, sequence_length=20, imagination_horizon=4
+    )
     assert reach["expert_data"] == "sb3_raif/metaworld-reach-expert-v0"
+    for algo in ("raif", "dreamer", "daivpg", "himst"):
+        for env_id, block in yaml.load(hyperparams_file(algo).read_text(), Loader=yaml.UnsafeLoader).items():
+            repeated = sorted(set(block) & set(get_preset(block["preset"]).group("batch")))
+            assert not repeated, f"{algo}.yml {env_id} repeats its preset's {repeated}"
 
 
 def test_defaults_are_added_only_where_missing():
@@ -211,3 +222,15 @@ def test_continue_from_a_checkpoint_loads_its_replay_buffer(workdir, capsys):
     at_checkpoint = RAIF.load(checkpoint.model)._n_updates_done
     assert at_checkpoint > 0
     assert continued._n_updates_done > at_checkpoint, "the continued run kept the counters and trained on"
+
+
+def test_preset_fields_from_the_command_line_and_from_a_yml_mapping(workdir):
+    main(["train", "--algo", "raif", "--env", ENV_ID, "-n", "70", "-f", "logs", *DEBUG,
+          "preset_kwargs:dict(kl_dyn=0.4)"])  # fmt: skip
+    assert RAIF.load(_run_dir("raif") / "sb3_raif-PixelMountainCar-v0.zip").policy.preset.kl_dyn == 0.4
+    block = hyperparams_block(hyperparams_file("raif"), ENV_ID)
+    block.update(preset="debug", learning_starts=64, buffer_size=2000, preset_kwargs={"deter": 24})
+    (workdir / "mine.yml").write_text(yaml.safe_dump({ENV_ID: block}))
+    main(["train", "--algo", "raif", "--env", ENV_ID, "-n", "70", "-f", "logs", "-conf", "mine.yml"])
+    second = _run_dir("raif").with_name("sb3_raif-PixelMountainCar-v0_2") / "sb3_raif-PixelMountainCar-v0.zip"
+    assert RAIF.load(second).policy.preset.deter == 24

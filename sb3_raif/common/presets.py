@@ -34,12 +34,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["PRESETS", "Preset", "get_preset"]
+__all__ = ["PRESETS", "PRESET_GROUPS", "Preset", "get_preset", "preset_fields_by_group"]
 
 
 @dataclass(frozen=True)
 class Preset:
-    """All sizes and constants of the R-AIF agent. Every field can be overridden.
+    """All sizes and constants of the R-AIF agent, in the groups of :data:`PRESET_GROUPS`. Every
+    field can be overridden (``RAIF(..., preset_kwargs=dict(deter=256))``, :func:`get_preset`).
 
     Sizes:
 
@@ -58,22 +59,6 @@ class Preset:
     :param head_units: width of the reward, continue and critic heads.
     :param actor_layers: hidden layers of the actor.
     :param actor_units: width of the actor.
-    :param ig_layers: hidden layers of each information-gain ensemble member (appendix D).
-    :param ig_units: width of each information-gain ensemble member.
-    :param ig_members: number N of ensemble members (4).
-    :param ig_min_std: lower bound of the members' learned sigma (0.1); ``ig_min_std = ig_max_std =
-        1`` is the authors' fixed sigma, which makes eq. 13's second entropy term a constant.
-    :param ig_max_std: upper bound of the members' learned sigma (1.0).
-    :param ig_debias: subtract the IG estimate's expected value when all members agree (about
-        -0.18 nats for N = 4; a constant, no gradient change); ``False`` is eq. 13 literally.
-    :param ig_mean_act: activation of the members' predicted mean: ``"tanh"`` (the authors' code,
-        whose normal heads squash the mean into ``(-1, 1)``, the range of a one-hot target) or
-        ``"identity"`` (a linear mean, the earlier default here).
-    :param ig_transition: which imagined transition eq. 13 scores at step ``tau = 1 .. H`` of
-        ``G``: ``"leaving"`` (the authors' code: the transition out of ``s_tau``, from
-        ``(s_tau, a_tau)``, with ``a_H`` drawn from the actor at the last imagined state) or
-        ``"entering"`` (the transition into ``s_tau``, from ``(s_{tau-1}, a_{tau-1})``, this
-        earlier default here).
     :param norm_eps: LayerNorm epsilon (1e-3 as DreamerV3).
 
     Batch and imagination:
@@ -100,8 +85,13 @@ class Preset:
     :param action_clip: actions fed to the RSSM are scaled by ``sg(clip / max(clip, |a|))``
         (DreamerV3; 0 disables).
 
-    Behaviour (eq. 6-10):
+    Behaviour and the expected free energy G (eq. 6-10):
 
+    :param gamma: discount, ``1 - 1 / 333`` (SB3's name; ``RAIF(gamma=...)`` sets it).
+    :param gae_lambda: lambda of the lambda-return (0.95; SB3's name; ``RAIF(gae_lambda=...)``).
+    :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
+    :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
+    :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
     :param actor_dist: ``"tanh_normal"`` (default: the paper's "tanh-normalized" Gaussian sample,
         a tanh-squashed normal) or ``"normal"`` (the authors' code and DreamerV3:
         ``Normal(tanh(mean), std)``, samples clipped where they meet the env); ``docs/raif.md``
@@ -114,6 +104,7 @@ class Preset:
         weights (the discounted continue products) as the advantage and the policy entropy are
         (``True``, the earlier default here), or subtract it unweighted after the weighting (the
         authors' code, the default).
+    :param actor_refresh: weight of the actor-refresh term (0.5).
     :param critic_loss: the critic's output and loss: ``"twohot"`` (default: the authors' code and
         DreamerV3, a two-hot distribution over ``reward_bins`` symlog bins, scored by its negative
         log-likelihood) or ``"mse"`` (the paper's eq. 9 as written: one value, scored by squared
@@ -124,9 +115,30 @@ class Preset:
     :param return_decay: decay of the PEMA return normaliser (0.99).
     :param return_low: lower percentile of PEMA, as a fraction (0.05).
     :param return_high: upper percentile of PEMA, as a fraction (0.95).
-    :param gamma: discount, ``1 - 1 / 333`` (SB3's name; ``RAIF(gamma=...)`` sets it).
-    :param gae_lambda: lambda of the lambda-return (0.95; SB3's name; ``RAIF(gae_lambda=...)``).
-    :param actor_refresh: weight of the actor-refresh term (0.5).
+
+    Information gain (eq. 12-13):
+
+    :param ig_layers: hidden layers of each information-gain ensemble member (appendix D).
+    :param ig_units: width of each information-gain ensemble member.
+    :param ig_members: number N of ensemble members (4).
+    :param ig_min_std: lower bound of the members' learned sigma (0.1); ``ig_min_std = ig_max_std =
+        1`` is the authors' fixed sigma, which makes eq. 13's second entropy term a constant.
+    :param ig_max_std: upper bound of the members' learned sigma (1.0).
+    :param ig_debias: subtract the IG estimate's expected value when all members agree (about
+        -0.18 nats for N = 4; a constant, no gradient change); ``False`` is eq. 13 literally.
+    :param ig_mean_act: activation of the members' predicted mean: ``"tanh"`` (the authors' code,
+        whose normal heads squash the mean into ``(-1, 1)``, the range of a one-hot target) or
+        ``"identity"`` (a linear mean, the earlier default here).
+    :param ig_transition: which imagined transition eq. 13 scores at step ``tau = 1 .. H`` of
+        ``G``: ``"leaving"`` (the authors' code: the transition out of ``s_tau``, from
+        ``(s_tau, a_tau)``, with ``a_H`` drawn from the actor at the last imagined state) or
+        ``"entering"`` (the transition into ``s_tau``, from ``(s_{tau-1}, a_{tau-1})``, this
+        earlier default here).
+    :param ig_scale: factor of eq. 13's IG before it enters ``G``; ``None`` (default) is the authors'
+        ``1 / sqrt(stoch)`` (their runs' tuning, not in the paper), see :attr:`info_gain_scale`.
+
+    Preference model, CRSPP (eq. 5):
+
     :param contrast_scale: weight of the CRSPP contrastive term (1.0).
     :param crspp_kl_average: how eq. 5's masked KL is averaged: ``"batch"`` (over all ``B x T``
         steps, as eq. 5 and the authors' code) or ``"positive"`` (over the ``rho > 0`` steps only).
@@ -140,11 +152,6 @@ class Preset:
         authors' code, where both models are one module: the world model's initial state, learned
         with ``rssm_initial="learned"``) or ``"own"`` (an initial state of CRSPP's own, this
         earlier default here).
-    :param g_reward: scale of ``r_hat`` in ``G`` (1.0).
-    :param g_similarity: scale of ``cos(s, sg(s_hat))`` in ``G`` (1.0).
-    :param g_info_gain: scale of ``-IG`` in ``G`` (1.0).
-    :param ig_scale: factor of eq. 13's IG before it enters ``G``; ``None`` (default) is the authors'
-        ``1 / sqrt(stoch)`` (their runs' tuning, not in the paper), see :attr:`info_gain_scale`.
 
     Optimisers (Adam; the world model's learning rate is ``RAIF(learning_rate=...)``, 1e-4):
 
@@ -320,9 +327,50 @@ class Preset:
         """Size of the model feature ``concat(deter, flat stoch)``."""
         return self.deter + self.stoch * self.classes
 
+    def group(self, name: str) -> dict[str, Any]:
+        """The values of one of :data:`PRESET_GROUPS` (``"world_model"``, ``"behaviour"``, ...)."""
+        if name not in PRESET_GROUPS:
+            raise ValueError(f"Unknown preset group {name!r}; groups: {', '.join(PRESET_GROUPS)}")
+        return {key: getattr(self, key) for key in PRESET_GROUPS[name]}
+
     def replace(self, **overrides: Any) -> Preset:
         """Copy with some fields changed (see :func:`get_preset` for the checks)."""
         return get_preset(self, **overrides)
+
+
+#: The preset's fields by what they set, in the order of the update (``docs/raif.md`` has the table):
+#: network sizes; batch and imagination; the world model (eq. 3-4); the behaviour (eq. 6-10); the
+#: information-gain ensemble (eq. 12-13); the preference model CRSPP (eq. 5); the optimisers.
+PRESET_GROUPS: dict[str, tuple[str, ...]] = {
+    "sizes": (
+        "deter", "stoch", "classes", "rssm_units", "rssm_initial", "cnn_depth", "cnn_min_res",
+        "mlp_layers", "mlp_units", "head_layers", "head_units", "actor_layers", "actor_units", "norm_eps",
+    ),
+    "batch": ("batch_size", "sequence_length", "imagination_horizon"),
+    "world_model": (
+        "unimix", "free_bits", "kl_dyn", "kl_rep", "image_loss_scale", "vector_loss_scale",
+        "reward_loss_scale", "cont_loss_scale", "reward_bins", "bins_low", "bins_high", "action_clip",
+    ),
+    "behaviour": (
+        "gamma", "gae_lambda", "g_reward", "g_similarity", "g_info_gain", "actor_dist", "actor_min_std",
+        "actor_max_std", "actor_entropy", "state_entropy", "state_entropy_weighted", "actor_refresh",
+        "critic_loss", "critic_ema", "critic_slow_reg", "return_decay", "return_low", "return_high",
+    ),
+    "information_gain": (
+        "ig_layers", "ig_units", "ig_members", "ig_min_std", "ig_max_std", "ig_debias", "ig_mean_act",
+        "ig_transition", "ig_scale",
+    ),
+    "preference": ("contrast_scale", "crspp_kl_average", "crspp_target", "crspp_initial"),
+    "optimisers": (
+        "model_eps", "model_clip", "actor_lr", "actor_eps", "actor_clip", "critic_lr", "critic_eps",
+        "critic_clip", "ig_lr", "ig_eps", "ig_clip",
+    ),
+}  # fmt: skip
+
+
+def preset_fields_by_group() -> str:
+    """The preset's fields as ``group: field, field; group: ...`` (for error messages)."""
+    return "; ".join(f"{group}: {', '.join(names)}" for group, names in PRESET_GROUPS.items())
 
 
 #: What a preset pickled before ``actor_dist`` existed was trained with (see ``Preset.__setstate__``).
@@ -398,5 +446,7 @@ def get_preset(name_or_preset: str | Preset, **overrides: Any) -> Preset:
     valid = [f.name for f in dataclasses.fields(Preset)]
     unknown = sorted(set(overrides) - set(valid))
     if unknown:
-        raise ValueError(f"Unknown preset field(s) {unknown}; valid fields: {', '.join(valid)}")
+        raise ValueError(
+            f"Unknown preset field(s) {unknown}; the fields by group: {preset_fields_by_group()}"
+        )
     return dataclasses.replace(base, **overrides)

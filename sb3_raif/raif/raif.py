@@ -26,7 +26,7 @@ from sb3_raif.common.atomic import atomic_path, check_model_zip
 from sb3_raif.common.buffers import SequenceReplayBuffer
 from sb3_raif.common.dual_buffer import RAIF_EXTRA_KEYS, DualSequenceReplayBuffer
 from sb3_raif.common.performance import resolve_precision, tune_cpu
-from sb3_raif.common.presets import Preset, get_preset
+from sb3_raif.common.presets import Preset, get_preset, preset_fields_by_group
 from sb3_raif.raif import visualization
 from sb3_raif.raif.callbacks import ImaginationCallback, SelfRevisionCallback
 from sb3_raif.raif.policies import CnnPolicy, MlpPolicy, MultiCamPolicy, RAIFPolicy, RAIFState
@@ -72,8 +72,12 @@ class RAIF(OffPolicyAlgorithm):
     :param imagination_horizon: imagined steps H (default: the preset's)
     :param gamma: discount (1 - 1/333)
     :param gae_lambda: lambda of the lambda-returns (0.95)
-    :param preset: network size preset: ``debug``, ``tiny``, ``small``, ``medium`` or ``large``; every
-        field can be overridden through ``policy_kwargs`` (e.g. ``policy_kwargs=dict(deter=256)``)
+    :param preset: network size preset: ``debug``, ``tiny``, ``small``, ``medium`` or ``large``, or a
+        :class:`~sb3_raif.common.presets.Preset`
+    :param preset_kwargs: overrides of the preset's constants by field name, e.g.
+        ``dict(deter=256, kl_dyn=0.4)`` (the fields by group:
+        :data:`~sb3_raif.common.presets.PRESET_GROUPS`); the fields that are arguments of this
+        constructor (``batch_size``, ``gamma``, ...) are set as those
     :param use_crspp: the contrastive recurrent state prior preference model (eq. 5) and its
         similarity term in the expected free energy G (eq. 7)
     :param use_ig: the information-gain ensemble (eq. 12-13) and its ``-IG`` term in G
@@ -104,7 +108,8 @@ class RAIF(OffPolicyAlgorithm):
     :param replay_buffer_class: replay buffer class (default :class:`DualSequenceReplayBuffer` with the
         positive buffer, :class:`SequenceReplayBuffer` without it)
     :param replay_buffer_kwargs: extra arguments of the replay buffer
-    :param policy_kwargs: extra arguments of the policy (preset fields, optimiser settings)
+    :param policy_kwargs: arguments of the policy (``acting_latent``, ``preference_decoder``,
+        ``optimizer_class``, ...; :class:`~sb3_raif.raif.policies.RAIFPolicy`)
     :param stats_window_size: episodes averaged in the rollout logs
     :param tensorboard_log: TensorBoard log folder (None: no TensorBoard)
     :param verbose: 0 silent, 1 info, 2 debug
@@ -141,6 +146,7 @@ class RAIF(OffPolicyAlgorithm):
         gamma: float = 1 - 1 / 333,
         gae_lambda: float = 0.95,
         preset: str | Preset = "tiny",
+        preset_kwargs: dict[str, Any] | None = None,
         use_crspp: bool = True,
         use_ig: bool = True,
         use_actor_refresh: bool = True,
@@ -202,6 +208,7 @@ class RAIF(OffPolicyAlgorithm):
         self.imagination_horizon = imagination_horizon  # type: ignore[assignment]
         self.gae_lambda = gae_lambda
         self.preset = preset
+        self.preset_kwargs = self._preset_overrides(preset_kwargs)
         self.use_crspp = use_crspp
         self.use_ig = use_ig
         self.use_actor_refresh = use_actor_refresh
@@ -230,18 +237,54 @@ class RAIF(OffPolicyAlgorithm):
                 self.load_expert_data(expert_data)
 
     # ----------------------------------------------------------------- setup
+    def _preset_overrides(self, preset_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+        """``preset_kwargs``, checked; preset fields given in ``policy_kwargs`` (the way before
+        ``preset_kwargs``) move there with a ``FutureWarning``."""
+        name = type(self).__name__
+        if preset_kwargs is not None and not isinstance(preset_kwargs, dict):
+            raise TypeError(
+                f"preset_kwargs must be a dict of preset fields, got {type(preset_kwargs).__name__} "
+                "(in an rl-zoo3 yml a mapping, preset_kwargs: {deter: 256}; on its command line "
+                '-params "preset_kwargs:dict(deter=256)")'
+            )
+        overrides = dict(preset_kwargs or {})
+        moved = {k: v for k, v in self.policy_kwargs.items() if k in _PRESET_FIELDS}
+        if moved:
+            both = sorted(set(moved) & set(overrides))
+            if both:
+                raise ValueError(
+                    f"{both} given in both preset_kwargs and policy_kwargs: give them once, in preset_kwargs"
+                )
+            warnings.warn(
+                f"preset fields in policy_kwargs are deprecated: pass {name}(preset_kwargs="
+                f"dict({', '.join(f'{k}={v!r}' for k, v in moved.items())})) instead",
+                FutureWarning,
+                stacklevel=3,  # the caller of RAIF(...)
+            )
+            # a copy: the caller's dict stays as it was
+            self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in moved}
+            overrides.update(moved)
+        unknown = sorted(set(overrides) - _PRESET_FIELDS)
+        if unknown:
+            raise ValueError(
+                f"unknown preset_kwargs {unknown}: not preset fields (policy arguments go in "
+                f"policy_kwargs); the fields by group: {preset_fields_by_group()}"
+            )
+        clash = sorted(set(overrides) & set(_CONSTRUCTOR_FIELDS))
+        if clash:
+            raise ValueError(
+                f"{clash} are {name} arguments, not preset_kwargs: pass {name}({clash[0]}=...) instead"
+            )
+        return overrides
+
     def _resolve_preset(self) -> Preset:
         """The preset with this RAIF's arguments applied: one source per value.
 
         Fields that are RAIF arguments (SB3's names: ``batch_size``, ``gamma``, ...) come from the
-        constructor only; ``policy_kwargs`` may set every other field.
+        constructor only; ``preset_kwargs`` sets every other field.
         """
-        overrides = {k: v for k, v in self.policy_kwargs.items() if k in _PRESET_FIELDS}
-        clash = sorted(set(overrides) & set(_CONSTRUCTOR_FIELDS))
-        if clash:
-            raise ValueError(
-                f"{clash} are RAIF arguments, not policy_kwargs: pass RAIF({clash[0]}=...) instead"
-            )
+        # a model saved before preset_kwargs existed has none: its saved Preset holds its overrides
+        overrides = dict(getattr(self, "preset_kwargs", None) or {})
         for name in _CONSTRUCTOR_FIELDS:
             # batch_size itself is SB3's attribute, resolved below; what was asked for is kept apart.
             value = self._requested_batch_size if name == "batch_size" else getattr(self, name)
@@ -253,18 +296,17 @@ class RAIF(OffPolicyAlgorithm):
         return get_preset(saved if isinstance(saved, Preset) else self.preset, **overrides)
 
     def _check_policy_kwargs(self) -> None:
-        """Every ``policy_kwargs`` key is a preset field or a policy argument (else: which are)."""
-        accepted = set(_PRESET_FIELDS)
+        """Every ``policy_kwargs`` key is a policy argument (else: which are)."""
+        accepted: set[str] = set()
         for cls in self.policy_class.__mro__:  # a subclass's own arguments and those it passes on
             if issubclass(cls, RAIFPolicy):
                 accepted |= set(inspect.signature(cls.__init__).parameters)
         accepted -= {"self", "observation_space", "action_space", "lr_schedule", "preset_overrides", "kwargs"}
-        unknown = sorted(set(self.policy_kwargs) - accepted)
+        unknown = sorted(set(self.policy_kwargs) - accepted - _PRESET_FIELDS)
         if unknown:
             raise ValueError(
-                f"unknown policy_kwargs {unknown}; accepted: the preset fields "
-                f"({', '.join(sorted(_PRESET_FIELDS - set(_CONSTRUCTOR_FIELDS)))}) and the policy "
-                f"arguments ({', '.join(sorted(accepted - set(_PRESET_FIELDS)))})"
+                f"unknown policy_kwargs {unknown}; the policy's arguments are {', '.join(sorted(accepted))} "
+                "(the preset's constants go in preset_kwargs)"
             )
 
     #: a policy argument set from a constructor argument of another name (DAIVPG: ``discount``, its gamma)

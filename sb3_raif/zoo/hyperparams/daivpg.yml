@@ -4,28 +4,24 @@
 # No imagination: imagination_horizon is not used. One env instead of the authors' 4 (a 2-core CPU).
 # Override with -n and -params key:value (efe_precision, epistemic, epistemic_scale; docs/daivpg.md).
 
-# Pixel mountain car: 16 x 64 batches, the tiny networks (authors' gym_mtc block).
+# Pixel mountain car: the tiny preset (16 x 64 batches; the authors' gym_mtc block).
 sb3_raif/PixelMountainCar-v0: &mountain_car
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 1e6
   preset: 'tiny'
-  batch_size: 16
-  sequence_length: 64
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
   monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
   expert_data: 'sb3_raif/mountain-car-expert-v0'
 
-# Meta-World (3 cameras): 6 x 20 batches, the medium networks (authors' metaworld block).
+# Meta-World (3 cameras): the medium preset (6 x 20 batches; the authors' metaworld block).
 # A 5e5-row buffer of 3 cameras needs 18 GB: add -params "replay_buffer_kwargs:dict(storage='disk')"
 # (or a smaller buffer_size) on a smaller machine.
 sb3_raif/MetaWorld-button-press-v0: &metaworld
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 3e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
@@ -72,13 +68,11 @@ sb3_raif/MetaWorld-button-press-wall-v0:
   <<: *metaworld
   expert_data: 'sb3_raif/metaworld-button-press-wall-expert-v0'
 
-# robosuite (4 cameras): 6 x 20 batches, the medium networks (authors' robosuite block).
+# robosuite (4 cameras): the medium preset (6 x 20 batches; the authors' robosuite block).
 sb3_raif/Robosuite-Door-v0: &robosuite
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 5e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
@@ -93,8 +87,6 @@ sb3_raif/Fetch-Reach-v0: &fetch
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 1e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024

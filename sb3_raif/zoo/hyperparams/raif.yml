@@ -1,24 +1,23 @@
 # R-AIF (RAIF) on every pixel id, rl-zoo3 format (python -m sb3_raif.zoo train --algo raif).
-# Per suite, the paper's settings (the authors' configs.yaml): preset (network sizes), batch x sequence
-# length, imagination horizon, train ratio 64, replay 5e5 rows, the paper's budget (1M / 3M / 5M env
-# steps); seed data from the suite's expert (made on first use, or: python -m sb3_raif.experts seed).
-# One env instead of the authors' 4 (a 2-core CPU). Override with -n and -params key:value.
+# Per suite, the paper's settings (the authors' configs.yaml): the preset (network sizes, and the batch x
+# sequence length and imagination horizon it holds), train ratio 64, replay 5e5 rows, the paper's budget
+# (1M / 3M / 5M env steps); seed data from the suite's expert (made on first use, or:
+# python -m sb3_raif.experts seed).
+# One env instead of the authors' 4 (a 2-core CPU). Override with -n and -params key:value; a preset's
+# constants with -params "preset_kwargs:dict(kl_dyn=0.4)" (or a preset_kwargs: mapping in a block).
 
-# Pixel mountain car: 16 x 64 batches, H 8, the tiny networks (authors' gym_mtc block).
+# Pixel mountain car: the tiny preset (16 x 64 batches, H 8; the authors' gym_mtc block).
 sb3_raif/PixelMountainCar-v0: &mountain_car
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 1e6
   preset: 'tiny'
-  batch_size: 16
-  sequence_length: 64
-  imagination_horizon: 8
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
   monitor_kwargs: "dict(info_keywords=('is_success', 'episode_success'))"
   expert_data: 'sb3_raif/mountain-car-expert-v0'
 
-# Meta-World (3 cameras): 6 x 20 batches, H 4, the medium networks (authors' metaworld block).
+# Meta-World (3 cameras): the medium preset (6 x 20 batches, H 4; the authors' metaworld block).
 # A 5e5-row buffer of 3 cameras needs 18 GB, and M+ (the same size, as the authors') as much again once
 # it fills: add -params "replay_buffer_kwargs:dict(storage='disk')"
 # (or a smaller buffer_size) on a smaller machine.
@@ -26,9 +25,6 @@ sb3_raif/MetaWorld-button-press-v0: &metaworld
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 3e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
-  imagination_horizon: 4
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
@@ -75,14 +71,11 @@ sb3_raif/MetaWorld-button-press-wall-v0:
   <<: *metaworld
   expert_data: 'sb3_raif/metaworld-button-press-wall-expert-v0'
 
-# robosuite (4 cameras): 6 x 20 batches, H 4, the medium networks (authors' robosuite block).
+# robosuite (4 cameras): the medium preset (6 x 20 batches, H 4; the authors' robosuite block).
 sb3_raif/Robosuite-Door-v0: &robosuite
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 5e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
-  imagination_horizon: 4
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
@@ -97,9 +90,6 @@ sb3_raif/Fetch-Reach-v0: &fetch
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 1e6
   preset: 'medium'
-  batch_size: 6
-  sequence_length: 20
-  imagination_horizon: 4
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
