@@ -4,8 +4,9 @@ From every posterior state of the replayed batch, :func:`imagine` rolls the worl
 forward ``H`` steps with actions from the actor (eq. 6), :meth:`Behavior.losses` scores the
 imagined steps with the objective ``G`` (eq. 7; by default the reward head, R-AIF adds
 ``cos(s, sg(s_hat)) - IG`` through ``objective_fn``), computes lambda-returns bootstrapped with
-the critic (eq. 8), trains the critic on them (eq. 9, two-hot instead of MSE as DreamerV3) and the
-actor by backpropagating the normalised advantage through the dynamics (eq. 10).
+the critic (eq. 8), trains the critic on them (eq. 9: by default the authors' two-hot NLL, as
+DreamerV3; the paper's squared error with ``critic_loss="mse"``) and the actor by backpropagating
+the normalised advantage through the dynamics (eq. 10).
 
 Trajectory layout (time-major, ``N`` imagined sequences, ``H`` steps), see
 :mod:`sb3_raif.common.returns`:
