@@ -80,3 +80,21 @@ def test_cli(tmp_path, capsys):
     assert "is not a folder" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         report_main(["robustness", str(tmp_path / "logs"), "--goal", "1.5"])
+
+
+def test_a_run_shorter_than_a_budget_is_judged_only_where_it_ran(tmp_path, capsys):
+    # 100-step episodes; runs of 150 episodes (15,000 env steps)
+    early = [False] * 20 + [True] * 130  # 0.9 at step 11,000
+    later = [False] * 45 + [True] * 105  # 0.9 at step 13,500
+    done = {**_done("bf16", 40), "num_timesteps": 15_000}
+    _run(tmp_path, 0, early, done=done)
+    _run(tmp_path, 1, later, done=done)
+    _run(tmp_path, 2, later[:100], done={**done, "num_timesteps": 10_000})  # stopped at 10,000
+    at = {b: format_protocol(protocol([tmp_path], budget=b), b) for b in (10_000, 15_000)}
+    assert f"| raif | {ENV_ID} | bf16 | 0 of 3 (0%) | not reached | - |" in at[10_000]
+    assert "| 2 | not reached (0.55) |" in at[10_000]  # it ran to 10,000: judged there
+    assert "| 2 of 2 (100%); 1 not run to 15,000 | 12,250 | 11,000 - 13,500 |" in at[15_000]
+    assert "| 2 | ran 10,000 steps (0.55) |" in at[15_000]
+    assert report_main(["robustness", str(tmp_path), "--budget", "10000", "15000"]) == 0
+    printed = capsys.readouterr().out
+    assert "within 10,000 env steps" in printed and "within 15,000 env steps" in printed

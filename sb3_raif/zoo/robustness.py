@@ -13,8 +13,13 @@ from the benchmark's ``done.json``):
   the range of the first steps of those that met it;
 * the median training minutes and the CPUs the runs ran on.
 
-``python -m sb3_raif.report robustness DIR [DIR ...] --budget 10000 --goal 0.9`` prints it as
-Markdown (``--out FILE`` also writes it)::
+A run that missed the goal and trained fewer env steps than the budget is not judged at that
+budget: the table says how many such runs there are. With several ``--budget`` values (one table
+each) the same runs, carried on to the largest (``python -m sb3_raif.benchmark`` with a larger
+``--steps``), show the budget at which a setting meets its goal.
+
+``python -m sb3_raif.report robustness DIR [DIR ...] --budget 10000 [12500 ...] --goal 0.9`` prints
+it as Markdown (``--out FILE`` also writes it)::
 
     python -m sb3_raif.report robustness results/protocol --env sb3_raif/PixelMountainCar-v0
 """
@@ -52,6 +57,8 @@ class RunOutcome:
     :param compute_path: ``"bf16"`` or ``"float32"`` (``done.json``), ``"unknown"`` for runs made
         before it was recorded
     :param cpu_model: the CPU the run ran on, where recorded
+    :param trained_steps: the env steps the run trained (``done.json``), ``None`` where not recorded
+    :param budget: the budget the outcome is taken at
     """
 
     agent: str
@@ -62,11 +69,18 @@ class RunOutcome:
     minutes: float | None
     compute_path: str
     cpu_model: str | None
+    trained_steps: int | None = None
+    budget: int = 0
 
     @property
     def met(self) -> bool:
         """Whether the run reached the goal within the budget."""
         return self.first_step is not None
+
+    @property
+    def short(self) -> bool:
+        """The run missed the goal and trained fewer env steps than the budget: not judged at it."""
+        return not self.met and self.trained_steps is not None and self.trained_steps < self.budget
 
 
 def _done(run: ZooRun) -> dict:
@@ -98,6 +112,8 @@ def run_outcome(run: ZooRun, budget: int, goal: float = 0.9, window: int = 100) 
         minutes=None if seconds is None else seconds / 60.0,
         compute_path=str(done.get("compute_path", "unknown")),
         cpu_model=done.get("machine", {}).get("cpu_model"),
+        trained_steps=None if done.get("num_timesteps") is None else int(done["num_timesteps"]),
+        budget=budget,
     )
 
 
@@ -112,7 +128,8 @@ def protocol(
     """Every finished run of the folders, grouped by ``(agent, env, compute path)``, sorted by seed.
 
     Unfinished runs (no ``done.json`` or final model: a sweep in progress) are left out; a
-    finished run shorter than the budget is judged on the episodes it has.
+    finished run shorter than the budget is kept, and counted as not judged there unless it met
+    the goal (:attr:`RunOutcome.short`).
 
     :param log_folders: rl-zoo3 ``-f`` folders
     :param budget: env steps
@@ -144,11 +161,15 @@ def protocol(
 
 
 def _median_first(runs: Sequence[RunOutcome]) -> float:
-    """Median first step over all runs, a miss counted as later than any hit (``inf``)."""
+    """Median first step over the runs, a miss counted as later than any hit (``inf``); nan for none."""
+    if not runs:
+        return math.nan
     return float(np.median([math.inf if r.first_step is None else r.first_step for r in runs]))
 
 
 def _steps(value: float) -> str:
+    if math.isnan(value):
+        return "-"
     return "not reached" if math.isinf(value) else f"{value:,.0f}"
 
 
@@ -168,20 +189,25 @@ def format_protocol(
         "| agent | env | compute path | seed | first step (or success rate at the budget) | minutes |",
         "|---|---|---|---|---|---|",
     ]
-    for (agent, env_id, path), runs in groups.items():
+    for (agent, env_id, path), group in groups.items():
+        runs = [r for r in group if not r.short]  # the runs judged at this budget
+        short = len(group) - len(runs)
         met = [r for r in runs if r.met]
         hits = sorted(r.first_step for r in met if r.first_step is not None)
         spread = f"{hits[0]:,.0f} - {hits[-1]:,.0f}" if hits else "-"
-        minutes = [r.minutes for r in runs if r.minutes is not None]
-        cpus = sorted({r.cpu_model for r in runs if r.cpu_model}) or ["not recorded"]
-        share = f"{len(met)} of {len(runs)} ({len(met) / len(runs):.0%})"
+        minutes = [r.minutes for r in group if r.minutes is not None]
+        cpus = sorted({r.cpu_model for r in group if r.cpu_model}) or ["not recorded"]
+        share = f"{len(met)} of {len(runs)} ({len(met) / len(runs):.0%})" if runs else "0 of 0"
+        share += f"; {short} not run to {budget:,}" if short else ""
         median_minutes = f"{float(np.median(minutes)):.0f}" if minutes else "-"
         lines.append(
             f"| {agent} | {env_id} | {path} | {share} | {_steps(_median_first(runs))} | {spread} "
             f"| {median_minutes} | {'; '.join(cpus)} |"
         )
-        for r in runs:
+        for r in group:
             missed = f"not reached ({r.success_rate:.2f})"
+            if r.short:
+                missed = f"ran {r.trained_steps:,} steps ({r.success_rate:.2f})"
             cell = missed if r.first_step is None else f"{r.first_step:,.0f}"
             mins = "-" if r.minutes is None else f"{r.minutes:.0f}"
             detail.append(f"| {agent} | {env_id} | {path} | {r.seed} | {cell} | {mins} |")
@@ -194,22 +220,27 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m sb3_raif.report robustness", description=__doc__.split("\n")[0]
     )
     parser.add_argument("folders", nargs="+", help="rl-zoo3 log folders (python -m sb3_raif.benchmark --out)")
-    parser.add_argument("--budget", type=int, default=10_000, help="env steps (10,000)")
+    parser.add_argument(
+        "--budget", type=int, nargs="+", default=[10_000], help="env steps (10,000); several: a table each"
+    )
     parser.add_argument("--goal", type=float, default=0.9, help="success rate to reach (0.9)")
     parser.add_argument("--window", type=int, default=100, help="episodes of the success rate (100)")
     parser.add_argument("--env", default=None, help="only this env id")
     parser.add_argument("--agents", default=None, help="comma-separated agents (raif,raif-no-ig,...)")
     parser.add_argument("--out", default=None, help="also write the Markdown table to this file")
     args = parser.parse_args(argv)
-    if args.budget < 1 or not 0.0 < args.goal <= 1.0 or args.window < 1:
+    if min(args.budget) < 1 or not 0.0 < args.goal <= 1.0 or args.window < 1:
         parser.error("need --budget >= 1, 0 < --goal <= 1 and --window >= 1")
     agents = None if args.agents is None else [a.strip() for a in args.agents.split(",") if a.strip()]
-    try:
-        groups = protocol(args.folders, args.budget, args.goal, args.window, args.env, agents)
-    except (FileNotFoundError, ValueError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    table = format_protocol(groups, args.budget, args.goal, args.window)
+    tables = []
+    for budget in args.budget:
+        try:
+            groups = protocol(args.folders, budget, args.goal, args.window, args.env, agents)
+        except (FileNotFoundError, ValueError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        tables.append(format_protocol(groups, budget, args.goal, args.window))
+    table = "\n\n".join(tables)
     print(table)
     if args.out:
         from sb3_raif.common.atomic import atomic_write_text
