@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import sb3_raif  # noqa: F401
+from sb3_raif.benchmark import _done_line, run_benchmark
 from sb3_raif.benchmark import main as benchmark_main
-from sb3_raif.benchmark import run_benchmark
 from sb3_raif.zoo.logs import find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import (
     episodes_until,
@@ -97,12 +97,11 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     before, first = read_monitor_episodes(folder), json.loads((folder / DONE_FILE).read_text())
     timing = json.loads((folder / TIMING_FILE).read_text())  # the time up to the end checkpoint
     assert timing["steps"] == 250
-    lines = []
-    (done,) = run_benchmark(
-        ["raif"], [ENV_ID], 1, 350, str(out), hyperparams={"*": DEBUG}, checkpoint_freq=100, log=lines.append
-    )
-    assert done["status"] == "done" and done["num_timesteps"] == 350
-    assert done["extended_from"] == 250 and done["resumed_from"] == 250 and "carried on from 250" in lines[0]
+    # the runner that the benchmark's tasks run (the benchmark's own part, which runs it for a larger
+    # --steps or refuses, is tested with the refusal below); no second Ray start
+    done = run("raif", ENV_ID, 0, 350, out, hyperparams=DEBUG, checkpoint_freq=100)
+    assert done["num_timesteps"] == 350 and done["extended_from"] == 250 and done["resumed_from"] == 250
+    assert "carried on from 250" in _done_line(done)
     assert json.loads((folder / "done_250_steps.json").read_text()) == first
     assert json.loads((folder / DONE_FILE).read_text())["num_timesteps"] == 350
     after = read_monitor_episodes(folder)
