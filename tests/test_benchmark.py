@@ -96,6 +96,7 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     folder = run_dir(out, "raif", ENV_ID, 0)
     before, first = read_monitor_episodes(folder), json.loads((folder / DONE_FILE).read_text())
     timing = json.loads((folder / TIMING_FILE).read_text())  # the time up to the end checkpoint
+    command_before = (folder / "sb3_raif-PixelMountainCar-v0" / "command.txt").read_text()
     assert timing["steps"] == 250
     # the runner that the benchmark's tasks run (the benchmark's own part, which runs it for a larger
     # --steps or refuses, is tested with the refusal below); no second Ray start
@@ -103,6 +104,8 @@ def test_benchmark_on_local_ray_then_report_then_skip(seed_data):
     assert done["num_timesteps"] == 350 and done["extended_from"] == 250 and done["resumed_from"] == 250
     assert "carried on from 250" in _done_line(done)
     assert json.loads((folder / "done_250_steps.json").read_text()) == first
+    params = folder / "sb3_raif-PixelMountainCar-v0"
+    assert (params / "command_250_steps.txt").read_text() == command_before, "the first part's command kept"
     assert json.loads((folder / DONE_FILE).read_text())["num_timesteps"] == 350
     after = read_monitor_episodes(folder)
     n = len(before["return"])

@@ -98,3 +98,16 @@ def test_a_run_shorter_than_a_budget_is_judged_only_where_it_ran(tmp_path, capsy
     assert report_main(["robustness", str(tmp_path), "--budget", "10000", "15000"]) == 0
     printed = capsys.readouterr().out
     assert "within 10,000 env steps" in printed and "within 15,000 env steps" in printed
+
+
+def test_a_run_carried_on_past_a_budget_reports_the_minutes_up_to_it(tmp_path):
+    _run(tmp_path, 0, [False] * 20 + [True] * 130, done={**_done("bf16", 15), "wall_time_total_s": 900.0})
+    folder = tmp_path / "raif" / f"{ENV_ID.replace('/', '-')}_1"
+    (folder / "done_10000_steps.json").write_text(
+        json.dumps({"num_timesteps": 10_000, "wall_time_total_s": 600.0})
+    )
+    minutes = {
+        b: protocol([tmp_path], budget=b)[("raif", ENV_ID, "bf16")][0].minutes
+        for b in (8_000, 10_000, 15_000)
+    }
+    assert minutes == {8_000: 10.0, 10_000: 10.0, 15_000: 15.0}

@@ -53,7 +53,8 @@ class RunOutcome:
     :param first_step: env step at which the windowed success rate first reached the goal, or
         ``None`` if it did not by the budget
     :param success_rate: success rate over the last ``window`` episodes that ended by the budget
-    :param minutes: training minutes (``done.json``), ``None`` where not recorded
+    :param minutes: training minutes (``done.json``; of the part up to the budget where a run was
+        carried on past it), ``None`` where not recorded
     :param compute_path: ``"bf16"`` or ``"float32"`` (``done.json``), ``"unknown"`` for runs made
         before it was recorded
     :param cpu_model: the CPU the run ran on, where recorded
@@ -92,6 +93,23 @@ def _done(run: ZooRun) -> dict:
         return {}
 
 
+def _seconds_to(run: ZooRun, budget: int) -> float | None:
+    """The training time of a run up to ``budget``, where a run carried on past it recorded it
+    (its ``done_<steps>_steps.json`` of the first part at or past the budget); else the whole run's."""
+    parts = sorted(
+        (int(path.name.split("_")[1]), path) for path in run.path.glob("done_*_steps.json")
+        if path.name.split("_")[1].isdigit()
+    )  # fmt: skip
+    for steps, path in parts:
+        if steps >= budget:
+            try:
+                total = json.loads(path.read_text()).get("wall_time_total_s")
+            except (OSError, ValueError):
+                break
+            return None if total is None else float(total)
+    return run.wall_time_s
+
+
 def run_outcome(run: ZooRun, budget: int, goal: float = 0.9, window: int = 100) -> RunOutcome:
     """A run's :class:`RunOutcome` at ``budget`` env steps.
 
@@ -102,7 +120,7 @@ def run_outcome(run: ZooRun, budget: int, goal: float = 0.9, window: int = 100) 
     """
     episodes = episodes_until(read_monitor_episodes(run.path), budget)
     done = _done(run)
-    seconds = run.wall_time_s
+    seconds = _seconds_to(run, budget)
     return RunOutcome(
         agent=agent_name(run),
         env_id=run.env_id,

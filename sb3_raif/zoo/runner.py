@@ -8,8 +8,9 @@ the replay buffer included), and
 
 * skips a run whose ``done.json`` exists with at least ``steps`` env steps (a finished run),
 * carries a finished run on to a larger ``steps`` from the checkpoint it finished with (every run
-  checkpoints its end): its ``done.json`` becomes ``done_<steps>_steps.json`` and the new one says
-  ``extended_from``, so the same sweep with a larger ``--steps`` extends every seed,
+  checkpoints its end): its ``done.json`` becomes ``done_<steps>_steps.json`` (its command is kept
+  as ``command_<steps>_steps.txt``) and the new one says ``extended_from``, so the same sweep with
+  a larger ``--steps`` extends every seed,
 * resumes an interrupted run from its newest checkpoint: model, replay buffer and counters, then
   ``learn(steps - num_timesteps, reset_num_timesteps=False)``; the Monitor CSV is appended to,
   after the rows of the episodes that ended past the checkpoint are cut from it (those steps are
@@ -27,6 +28,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -84,9 +86,12 @@ def check_carry_on(folder: str | Path, steps: int) -> None:
 
 
 def _carry_on(folder: Path, steps: int) -> None:
-    """Set a finished run's ``done.json`` aside (as ``done_<steps>_steps.json``) to go on from its end."""
+    """Set a finished run's ``done.json`` aside (as ``done_<steps>_steps.json``, and the commands of
+    its ``command.txt`` files as ``command_<steps>_steps.txt`` beside them) to go on from its end."""
     check_carry_on(folder, steps)
     finished = int(json.loads((folder / DONE_FILE).read_text())["num_timesteps"])
+    for command in folder.glob("*/command.txt"):  # rl-zoo3's setup writes the new run's over it
+        shutil.copyfile(command, command.with_name(f"command_{finished}_steps.txt"))
     os.replace(folder / DONE_FILE, folder / f"done_{finished}_steps.json")
 
 
