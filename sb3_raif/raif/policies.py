@@ -273,7 +273,7 @@ class RAIFPolicy(BasePolicy):
         return [p for group in self.world_model_optimizer.param_groups for p in group["params"]]
 
     def train_world_model(self, samples: SequenceSamples) -> tuple[dict[str, th.Tensor], dict[str, float]]:
-        """One step of world model (eq. 4), CRSPP (eq. 5) and IG ensemble (eq. 13) on a ``B x T`` batch.
+        """One step of world model (eq. 4), CRSPP (eq. 5) and IG ensemble (eq. 12) on a ``B x T`` batch.
 
         :return: the detached start states for imagination (the world-model posterior; with CRSPP also
             its posterior under ``pref_*`` keys) and the metrics
