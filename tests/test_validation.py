@@ -6,7 +6,7 @@ import pytest
 from gymnasium import spaces
 
 import sb3_raif  # noqa: F401
-from sb3_raif import RAIF
+from sb3_raif import RAIF, Dreamer
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 SMALL = dict(preset="debug", learning_starts=64, buffer_size=1000)
@@ -112,8 +112,12 @@ def test_constructor_values_cannot_also_come_from_preset_kwargs(key):
 def test_preset_fields_in_policy_kwargs_still_work_with_a_warning():
     # the way before preset_kwargs: the same preset, and the user's dict is left as it was
     given = dict(deter=48, acting_latent="mode")
-    with pytest.warns(FutureWarning, match=r"pass RAIF\(preset_kwargs=dict\(deter=48\)\) instead"):
+    with pytest.warns(FutureWarning, match=r"pass RAIF\(preset_kwargs=dict\(deter=48\)\) instead") as caught:
         old_way = RAIF("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs=given)
+    assert caught[0].filename == __file__, "the warning points at the user's line"
+    with pytest.warns(FutureWarning, match=r"pass Dreamer\(preset_kwargs=") as caught:
+        Dreamer("MultiCamPolicy", ENV_ID, **SMALL, policy_kwargs=dict(deter=48))
+    assert caught[0].filename == __file__
     new_way = RAIF(
         "MultiCamPolicy",
         ENV_ID,

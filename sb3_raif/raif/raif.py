@@ -6,6 +6,7 @@ import inspect
 import io
 import pathlib
 import pickle
+import sys
 import warnings
 from collections.abc import Iterable
 from dataclasses import fields
@@ -34,6 +35,14 @@ from sb3_raif.raif.self_revision import label_episode
 from sb3_raif.raif.world_model import observation_shapes_from_space
 
 SelfRAIF = TypeVar("SelfRAIF", bound="RAIF")
+
+
+def _outside_package() -> int:
+    """The ``stacklevel`` of the first frame outside this package, for a warning raised here."""
+    frame, level = sys._getframe(1), 1
+    while frame.f_back is not None and frame.f_globals.get("__name__", "").startswith("sb3_raif."):
+        frame, level = frame.f_back, level + 1
+    return level
 
 
 class NonFiniteUpdateWarning(RuntimeWarning):
@@ -259,7 +268,7 @@ class RAIF(OffPolicyAlgorithm):
                 f"preset fields in policy_kwargs are deprecated: pass {name}(preset_kwargs="
                 f"dict({', '.join(f'{k}={v!r}' for k, v in moved.items())})) instead",
                 FutureWarning,
-                stacklevel=3,  # the caller of RAIF(...)
+                stacklevel=_outside_package(),  # the user's RAIF(...), Dreamer(...), ... line
             )
             # a copy: the caller's dict stays as it was
             self.policy_kwargs = {k: v for k, v in self.policy_kwargs.items() if k not in moved}
