@@ -129,7 +129,7 @@ def _report(out: Path, csv_path: Path, model) -> None:
     from sb3_raif.report import format_table, plot_learning_curves, summarize
     from sb3_raif.zoo.report import first_step_reaching
 
-    groups = OrderedDict([("R-AIF (tiny)", [csv_path])])
+    groups = OrderedDict([(f"R-AIF ({model.policy.preset.name})", [csv_path])])
     print("[4/4] results over the last 100 training episodes")
     print(format_table(summarize(groups)))
     episodes = read_episodes_csv(csv_path)
