@@ -13,10 +13,10 @@ Usage::
     python benchmarks/alternating.py "16 x 64: batch_size=16" "8 x 64: batch_size=8" --repeats 8
 
 Each setting is ``"LABEL: KEY=VALUE ..."``; a key is a RAIF argument (``batch_size``,
-``sequence_length``, ``precision``, ...) or else a policy argument (``preference_decoder``,
-``acting_latent``, ...), each value a Python literal. The table gives milliseconds per update and
-per 1,024 replayed rows (``B x T``), medians over the repeats, and each as a ratio to the first
-setting; ``--json`` writes the per-update times too.
+``sequence_length``, ``precision``, ...), a preset field (``kl_dyn``, ...) or else a policy argument
+(``preference_decoder``, ``acting_latent``, ...), each value a Python literal. The table gives
+milliseconds per update and per 1,024 replayed rows (``B x T``), medians over the repeats, and each
+as a ratio to the first setting; ``--json`` writes the per-update times too.
 """
 
 from __future__ import annotations
