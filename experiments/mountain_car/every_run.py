@@ -35,6 +35,7 @@ SETTINGS: list[tuple[str, tuple[str, ...]]] = [
         "8 sequences a batch (twice the updates, the same rows), acting on the posterior's mode",
         ("b8_mode",),
     ),
+    ("the same on the float32 path (`precision='float32'`)", ("b8_mode_f32",)),
     ("acting on the posterior's mode (`acting_latent='mode'`)", ("acting_mode",)),
     ("train ratio 128 (`train_ratio: 128`)", ("ratio128",)),
     ("train ratio 128, acting on the posterior's mode", ("ratio128_mode",)),
