@@ -96,11 +96,9 @@ def _done(run: ZooRun) -> dict:
 def _seconds_to(run: ZooRun, budget: int) -> float | None:
     """The training time of a run up to ``budget``, where a run carried on past it recorded it
     (its ``done_<steps>_steps.json`` of the first part at or past the budget); else the whole run's."""
-    parts = sorted(
-        (int(path.name.split("_")[1]), path) for path in run.path.glob("done_*_steps.json")
-        if path.name.split("_")[1].isdigit()
-    )  # fmt: skip
-    for steps, path in parts:
+    from sb3_raif.zoo.runner import earlier_parts
+
+    for steps, path in earlier_parts(run.path):
         if steps >= budget:
             try:
                 total = json.loads(path.read_text()).get("wall_time_total_s")

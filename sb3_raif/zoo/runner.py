@@ -35,7 +35,16 @@ from typing import Any
 
 from sb3_raif.common.atomic import atomic_path, atomic_write_text
 
-__all__ = ["DONE_FILE", "check_carry_on", "finished_run", "run", "run_dir", "trim_monitors"]
+__all__ = [
+    "DONE_FILE",
+    "check_carry_on",
+    "earlier_parts",
+    "extended_from",
+    "finished_run",
+    "run",
+    "run_dir",
+    "trim_monitors",
+]
 
 #: Written into a run's folder when it has finished (its budget, wall time, checkpoint resumes).
 DONE_FILE = "done.json"
@@ -61,17 +70,24 @@ def finished_run(folder: str | Path, steps: int) -> dict[str, Any] | None:
     return done if reached is None or int(reached) >= steps else None  # None: made by hand, unknown
 
 
+def earlier_parts(folder: str | Path) -> list[tuple[int, Path]]:
+    """The ``done_<steps>_steps.json`` files a run carried on left, as ``(steps, path)``, oldest first."""
+    found = [(int(m.group(1)), p) for p in Path(folder).glob("done_*_steps.json")
+             if (m := re.fullmatch(r"done_(\d+)_steps\.json", p.name))]  # fmt: skip
+    return sorted(found)
+
+
 def extended_from(folder: str | Path) -> int | None:
     """The env steps a run had finished at before it was carried on (its newest
     ``done_<steps>_steps.json``), or None for a run never extended."""
-    found = [int(m.group(1)) for p in Path(folder).glob("done_*_steps.json")
-             if (m := re.fullmatch(r"done_(\d+)_steps\.json", p.name))]  # fmt: skip
-    return max(found) if found else None
+    parts = earlier_parts(folder)
+    return parts[-1][0] if parts else None
 
 
-def check_carry_on(folder: str | Path, steps: int) -> None:
+def check_carry_on(folder: str | Path, steps: int) -> int:
     """Raise ``ValueError`` unless the finished run in ``folder`` can go on to ``steps`` env steps:
-    it needs the checkpoint of its end to go on from (with the replay buffer where it has one)."""
+    it needs the checkpoint of its end to go on from (with the replay buffer where it has one).
+    Return the env steps it finished at."""
     from sb3_raif.common.checkpoints import latest_checkpoint
 
     finished = int(json.loads((Path(folder) / DONE_FILE).read_text())["num_timesteps"])
@@ -83,13 +99,13 @@ def check_carry_on(folder: str | Path, steps: int) -> None:
             f"{checkpoint.model.name if checkpoint else 'none'}; runs made before checkpoints at "
             "the end have none). Ask for at most the steps it has, or train it again in a new folder."
         )
+    return finished
 
 
 def _carry_on(folder: Path, steps: int) -> None:
     """Set a finished run's ``done.json`` aside (as ``done_<steps>_steps.json``, and the commands of
     its ``command.txt`` files as ``command_<steps>_steps.txt`` beside them) to go on from its end."""
-    check_carry_on(folder, steps)
-    finished = int(json.loads((folder / DONE_FILE).read_text())["num_timesteps"])
+    finished = check_carry_on(folder, steps)
     for command in folder.glob("*/command.txt"):  # rl-zoo3's setup writes the new run's over it
         shutil.copyfile(command, command.with_name(f"command_{finished}_steps.txt"))
     os.replace(folder / DONE_FILE, folder / f"done_{finished}_steps.json")
