@@ -184,6 +184,21 @@ def test_checkpoints_keep_the_last_k_and_resume_from_the_newest(tmp_path):
     assert resumed.num_timesteps == 240 and resumed._n_updates_done == 240 - 64 + 1
 
 
+@pytest.mark.parametrize(
+    "steps, save_at_end, saved",
+    [(50, False, [20, 40]), (50, True, [20, 40, 50]), (40, True, [20, 40])],
+    ids=["off-grid-end-not-saved", "off-grid-end-saved", "on-grid-end-saved-once"],
+)
+def test_save_at_end_adds_the_last_step_once(tmp_path, steps, save_at_end, saved):
+    reported = []
+    callback = KeepLastCheckpoints(
+        20, str(tmp_path), name_prefix="raif", keep_last=5, on_save=reported.append, save_at_end=save_at_end
+    )
+    make().learn(steps, callback=callback)  # before learning_starts: no updates, only saves
+    assert reported == saved
+    assert [c.steps for c in list_checkpoints(tmp_path, "raif")] == saved
+
+
 def test_sb3_checkpoint_callback_works_too(tmp_path):
     from stable_baselines3.common.callbacks import CheckpointCallback
 

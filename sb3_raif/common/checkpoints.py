@@ -120,6 +120,7 @@ class KeepLastCheckpoints(CheckpointCallback):
         self.keep_last = int(keep_last)
         self.on_save = on_save
         self.save_at_end = bool(save_at_end)
+        self._pending = False
 
     def _on_step(self) -> bool:
         # SB3 calls on_step after env.step but before the step's transition enters the replay
@@ -130,26 +131,29 @@ class KeepLastCheckpoints(CheckpointCallback):
         return True
 
     def _on_rollout_end(self) -> None:
-        if getattr(self, "_pending", False):
+        if self._pending:
             self._pending = False
-            super()._on_step()  # n_calls is unchanged since on_step: SB3's save runs
-            self._prune()
-            if self.on_save is not None:
-                self.on_save(self.num_timesteps)
+            self._save()
 
     def _on_training_end(self) -> None:
         self._on_rollout_end()
+        if not self.save_at_end:
+            return
         newest = list_checkpoints(self.save_path, self.name_prefix)
-        if self.save_at_end and (not newest or newest[-1].steps != self.num_timesteps):
-            # SB3's save runs when n_calls is a multiple of save_freq: every call is, at 1.
-            save_freq, self.save_freq = self.save_freq, 1
-            try:
-                super()._on_step()
-            finally:
-                self.save_freq = save_freq
-            self._prune()
-            if self.on_save is not None:
-                self.on_save(self.num_timesteps)
+        if not newest or newest[-1].steps != self.num_timesteps:
+            self._save()
+
+    def _save(self) -> None:
+        """Save a checkpoint now, then prune the older ones and report the save."""
+        # SB3's save runs when n_calls is a multiple of save_freq: every call is, at 1.
+        save_freq, self.save_freq = self.save_freq, 1
+        try:
+            super()._on_step()
+        finally:
+            self.save_freq = save_freq
+        self._prune()
+        if self.on_save is not None:
+            self.on_save(self.num_timesteps)
 
     def _prune(self) -> None:
         for old in list_checkpoints(self.save_path, self.name_prefix)[: -self.keep_last]:
