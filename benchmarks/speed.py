@@ -12,6 +12,7 @@ Usage::
     python benchmarks/speed.py --batch-size 8       # B sequences per update instead of the preset's
     python benchmarks/speed.py --sequence-length 32 # T steps per sequence instead of the preset's
     python benchmarks/speed.py --policy-kwargs preference_decoder=True preference_decoder_stride=1
+    python benchmarks/speed.py --env sb3_raif/MetaWorld-reach-v0 --presets medium tiny --fast
 
 Configurations (RAIF arguments):
 
@@ -31,9 +32,16 @@ CRSPP and the IG ensemble's own step; behaviour with the IG term; the IG alone: 
 plus eq. 13 forward and backward on the imagined states), acting latency per step, env steps per
 second of ``learn()`` on pixel mountain car at the default train ratio, peak RSS, and achieved
 GFLOP/s (matmul and convolution FLOPs of one update from ``torch.utils.flop_counter``, divided by
-the median update time). The output ends with one line per preset::
+the median update time), and the env's own step (``env``: milliseconds per random-action step while
+the buffer fills, rendering included). ``--env`` measures another pixel env id (pixel mountain car
+by default). The output ends with one line per preset::
 
-    speed preset=tiny baseline_ms=... fast_ms=... speedup=... act_ms=... fast_config=...
+    speed preset=tiny baseline_ms=... fast_ms=... speedup=... act_ms=... env_ms=...
+        s_per_step=... fast_config=...
+
+where ``s_per_step`` is the seconds of training per env step that follow from them at the default
+train ratio: ``(env + act + update * train_ratio / (B * T)) / 1000`` (one update replays ``B * T``
+rows, the train ratio is rows replayed per env step), of the fastest configuration measured.
 """
 
 from __future__ import annotations
@@ -79,6 +87,7 @@ DREAMER = dict(use_crspp=False, use_ig=False, use_actor_refresh=False, use_posit
 def measure(
     preset: str,
     config: str,
+    env_id: str = ENV_ID,
     seed: int = 0,
     dreamer: bool = False,
     batch_size: int | None = None,
@@ -99,7 +108,7 @@ def measure(
         kwargs["batch_size"] = batch_size
     if sequence_length is not None:
         kwargs["sequence_length"] = sequence_length
-    env = gym.make(ENV_ID)
+    env = gym.make(env_id)
     fill = 1024  # at least 2 x T of every preset
     model = RAIF(
         "MultiCamPolicy",
@@ -110,7 +119,9 @@ def measure(
         buffer_size=20_000,
         **kwargs,
     )
+    start = time.perf_counter()
     model.learn(fill)  # random actions only: fills the buffer, no update yet
+    env_ms = 1000.0 * (time.perf_counter() - start) / fill
     policy, buffer = model.policy, model.replay_buffer
     policy.set_training_mode(True)
     b, t = model.batch_size, model.sequence_length
@@ -128,6 +139,9 @@ def measure(
         "batch": b,
         "seq": t,
         "threads": th.get_num_threads(),
+        "env_id": env_id,
+        "train_ratio": model.train_ratio,
+        "env_ms": env_ms,
     }
     out["update_ms"] = _median_ms(full_update, repeats, warmup=2)
     samples = buffer.sample(b, t)
@@ -159,6 +173,13 @@ def measure(
     return out
 
 
+def seconds_per_step(row: dict[str, Any]) -> float:
+    """Seconds of training per env step at the run's train ratio: the env's step, the acting step
+    and the share of an update (one update replays ``B * T`` rows; the ratio is rows per env step)."""
+    updates_per_step = row["train_ratio"] / (row["batch"] * row["seq"])
+    return (row["env_ms"] + row["act_ms"] + row["update_ms"] * updates_per_step) / 1000.0
+
+
 def _info_gain_step(policy, starts, samples) -> None:
     """The IG's own cost: its training step and eq. 13 forward + backward on H x B x T states."""
     import torch as th
@@ -183,12 +204,14 @@ def _info_gain_step(policy, starts, samples) -> None:
 def _run_child(
     preset: str,
     config: str,
+    env_id: str,
     dreamer: bool,
     batch_size: int | None = None,
     sequence_length: int | None = None,
     policy_kwargs: list[str] | None = None,
 ) -> dict[str, Any]:
     cmd = [sys.executable, os.path.abspath(__file__), "--_child", config, "--presets", preset]
+    cmd += ["--env", env_id]
     cmd += ["--policy-kwargs", *policy_kwargs] if policy_kwargs else []
     cmd += ["--dreamer"] if dreamer else []
     cmd += ["--batch-size", str(batch_size)] if batch_size is not None else []
@@ -215,7 +238,7 @@ def _print_row(r: dict[str, Any]) -> None:
     print(
         f"{r['preset']:7s} {r['config']:13s} {r['batch']:>3d} x {r['seq']:<3d} {r['update_ms']:9.1f} "
         f"{r['world_model_ms']:8.1f} {r['behavior_ms']:9.1f} {ig} {r['act_ms']:7.2f} "
-        f"{r['learn_steps_per_s']:9.1f} {r['peak_rss_mb']:8.0f} {r['gflops']:8.1f}",
+        f"{r['learn_steps_per_s']:9.1f} {r['peak_rss_mb']:8.0f} {r['gflops']:8.1f} {r['env_ms']:7.2f}",
         flush=True,
     )
 
@@ -224,7 +247,7 @@ def _measure_rounds(args: argparse.Namespace, configs: list[str]) -> list[dict[s
     """Every configuration of every preset, alternating for ``args.rounds`` rounds; one median row
     per (preset, configuration), printed as it is done."""
     results: list[dict[str, Any]] = []
-    child = (args.dreamer, args.batch_size, args.sequence_length, args.policy_kwargs)
+    child = (args.env, args.dreamer, args.batch_size, args.sequence_length, args.policy_kwargs)
     for preset in args.presets:
         runs: dict[str, list[dict[str, Any]]] = {config: [] for config in configs}
         for _ in range(max(args.rounds, 1)):
@@ -242,6 +265,7 @@ def main(argv: list[str] | None = None) -> None:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("--presets", nargs="+", default=["debug", "tiny"])
+    parser.add_argument("--env", default=ENV_ID, help=f"pixel env id (default {ENV_ID})")
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--baseline", action="store_true", help="measure the float32 eager baseline only")
     mode.add_argument("--fast", action="store_true", help="measure the fast configuration only")
@@ -284,6 +308,7 @@ def main(argv: list[str] | None = None) -> None:
         row = measure(
             args.presets[0],
             args._child,
+            env_id=args.env,
             dreamer=args.dreamer,
             batch_size=args.batch_size,
             sequence_length=args.sequence_length,
@@ -301,7 +326,7 @@ def main(argv: list[str] | None = None) -> None:
 
     agent = "R-AIF parts off (dreamer)" if args.dreamer else "R-AIF with all parts on"
     agent += f", policy_kwargs {policy_kwargs}" if policy_kwargs else ""
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {ENV_ID}, {agent}")
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {args.env}, {agent}")
     header = (
         "preset",
         "config",
@@ -314,9 +339,14 @@ def main(argv: list[str] | None = None) -> None:
         "learn/s",
         "rss MB",
         "GFLOP/s",
+        "env",
     )
-    print("{:7s} {:13s} {:>9s} {:>9s} {:>8s} {:>9s} {:>8s} {:>7s} {:>9s} {:>8s} {:>8s}".format(*header))
-    print("(milliseconds unless noted; learn/s = env steps per second of learn() at the default train ratio)")
+    columns = "{:7s} {:13s} {:>9s} {:>9s} {:>8s} {:>9s} {:>8s} {:>7s} {:>9s} {:>8s} {:>8s} {:>7s}"
+    print(columns.format(*header))
+    print(
+        "(milliseconds unless noted; learn/s = env steps per second of learn() at the default train ratio; "
+        "env = one env step with a random action, rendering included)"
+    )
     results = _measure_rounds(args, configs)
     summary = []
     for preset in args.presets:
@@ -330,7 +360,10 @@ def main(argv: list[str] | None = None) -> None:
             parts.append(f"fast_ms={quick['update_ms']:.1f}")
         if base is not None and quick is not None:
             parts.append(f"speedup={base['update_ms'] / quick['update_ms']:.2f}")
-        parts.append(f"act_ms={(quick or base)['act_ms']:.2f}")  # type: ignore[index]
+        best: dict[str, Any] = quick or base  # type: ignore[assignment]
+        parts.append(f"act_ms={best['act_ms']:.2f}")
+        parts.append(f"env_ms={best['env_ms']:.2f}")
+        parts.append(f"s_per_step={seconds_per_step(best):.3f}")
         if quick is not None:
             parts.append(f"fast_config={fast}")
         summary.append(" ".join(parts))

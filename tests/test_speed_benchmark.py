@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -15,6 +16,12 @@ def test_median_row_takes_the_median_of_every_number(load_script):
     row = speed._median_row(rows)
     assert row["update_ms"] == 2.0 and row["act_ms"] == 4.0 and row["batch"] == 4
     assert row["runs"] == rows
+
+
+def test_seconds_per_step_adds_the_env_acting_and_the_update_share(load_script):
+    # 16 x 64 rows per update at 64 rows per env step: one update every 16 env steps
+    row = dict(train_ratio=64, batch=16, seq=64, env_ms=2.0, act_ms=3.0, update_ms=1600.0)
+    assert load_script(SCRIPT).seconds_per_step(row) == (2.0 + 3.0 + 100.0) / 1000.0
 
 
 def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_path, load_script):
@@ -33,6 +40,8 @@ def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_pat
         "preference_decoder_stride=2",
         "--json",
         str(out_json),
+        "--env",
+        "sb3_raif/PixelMountainCar-v0",
     ]
     speed.main(argv)
     out = capsys.readouterr().out
@@ -41,10 +50,13 @@ def test_speed_script_prints_both_configurations_and_the_summary(capsys, tmp_pat
     assert re.search(r"debug\s+fast\s+3 x 8", out)
     last = out.strip().splitlines()[-1]
     pattern = (
-        r"speed preset=debug baseline_ms=[\d.]+ fast_ms=[\d.]+ speedup=[\d.]+ act_ms=[\d.]+ fast_config=fast"
+        r"speed preset=debug baseline_ms=[\d.]+ fast_ms=[\d.]+ speedup=[\d.]+ act_ms=[\d.]+ env_ms=[\d.]+ "
+        r"s_per_step=[\d.]+ fast_config=fast"
     )
     assert re.fullmatch(pattern, last)
-    assert out_json.exists()
+    rows = json.loads(out_json.read_text())
+    assert {r["env_id"] for r in rows} == {"sb3_raif/PixelMountainCar-v0"}  # --env reaches the children
+    assert all(r["env_ms"] > 0 for r in rows)
     assert "policy_kwargs {'preference_decoder': True, 'preference_decoder_stride': 2}" in out
 
 
