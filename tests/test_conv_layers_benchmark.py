@@ -11,7 +11,7 @@ SCRIPT = "benchmarks/conv_layers.py"
 
 def test_one_row_per_convolution_with_the_flops_torch_counts(load_script):
     bench = load_script(SCRIPT)
-    rows = bench.layer_rows("debug", frames=2, repeats=1)
+    rows = bench.layer_rows("debug", frames=2, min_time=0.01)
     # debug: 64x64 halved to 4x4 in 4 stages, depth 4: encoder 3->4->8->16->32, decoder back to 3
     assert [r["layer"] for r in rows] == [
         "encoder 3 -> 4, 64x64 -> 32x32",
@@ -33,7 +33,7 @@ def test_one_row_per_convolution_with_the_flops_torch_counts(load_script):
 
 
 def test_main_prints_the_gemm_peak_and_a_line_per_layer(capsys, load_script):
-    load_script(SCRIPT).main(["--preset", "debug", "--frames", "2", "--repeats", "1"])
+    load_script(SCRIPT).main(["--preset", "debug", "--frames", "2", "--min-time", "0.01"])
     lines = capsys.readouterr().out.splitlines()
     assert lines[1].startswith("GEMM 2048^2 float32:") and "GFLOP/s on 1 thread(s)" in lines[1]
     assert len([line for line in lines if line.startswith(("encoder", "decoder"))]) == 8
