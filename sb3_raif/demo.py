@@ -125,7 +125,7 @@ def _train(out: Path, dataset: str, steps: int, preset: str | None, seed: int, a
 
 def _report(out: Path, csv_path: Path, model) -> None:
     from sb3_raif.common.metrics_callback import read_episodes_csv
-    from sb3_raif.common.provenance import compute_path, cpu_model
+    from sb3_raif.common.provenance import compute_path, cpu_label, machine
     from sb3_raif.report import format_table, plot_learning_curves, summarize
     from sb3_raif.zoo.report import first_step_reaching
 
@@ -141,7 +141,7 @@ def _report(out: Path, csv_path: Path, model) -> None:
     seconds = json.loads(state.read_text()).get("seconds") if state.exists() else None
     if seconds is not None:
         print(
-            f"      training took {seconds / 60:.1f} minutes on {cpu_model()} "
+            f"      training took {seconds / 60:.1f} minutes on {cpu_label(machine())} "
             f"({compute_path(model)} path; docs/speed.md)"
         )
     print(f"      learning curve: {plot_learning_curves(groups, out / 'learning_curve.png')}")

@@ -2,10 +2,12 @@
 
 import types
 
+import torch
+
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
 from sb3_raif.common import performance
-from sb3_raif.common.provenance import compute_path, cpu_model, machine
+from sb3_raif.common.provenance import compute_path, cpu_label, cpu_model, machine
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
@@ -15,6 +17,19 @@ def test_machine_names_the_cpu_and_its_bf16():
     assert info["cpu_model"] == cpu_model() and cpu_model()
     assert info["cpu_bf16"] is performance._cpu_has_bf16()
     assert info["cpus"] >= 1
+    assert info["cpu_isa"] == torch.backends.cpu.get_cpu_capability()
+    family, _, model = str(info["cpu_family_model"]).partition("/")  # on Linux
+    assert family.isdigit() and model.isdigit()
+
+
+def test_cpu_label_names_what_a_run_recorded():
+    zen3 = dict(cpu_model="AMD EPYC", cpu_family_model="25/1", cpu_isa="AVX2", cpu_bf16=False)
+    assert cpu_label(zen3) == "AMD EPYC (family 25 model 1, AVX2)"
+    zen4 = dict(cpu_model="AMD EPYC", cpu_family_model="25/17", cpu_isa="AVX512", cpu_bf16=True)
+    assert cpu_label(zen4) == "AMD EPYC (family 25 model 17, AVX512, native bf16)"
+    # a run recorded before the family and the ISA were: its model name as it was
+    assert cpu_label(dict(cpu_model="AMD EPYC", cpu_bf16=True)) == "AMD EPYC"
+    assert cpu_label({}) == "unknown CPU"
 
 
 def test_compute_path_follows_precision_and_the_conv_depth():

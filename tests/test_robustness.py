@@ -24,8 +24,9 @@ def _run(root, seed, successes, length=100, done=None, algo="raif", config=None)
     (folder / "0.monitor.csv").write_text(header + rows + "\n")
 
 
-def _done(path, minutes, cpu="AMD EPYC"):
-    return {"compute_path": path, "wall_time_s": 60.0 * minutes, "machine": {"cpu_model": cpu}}
+def _done(path, minutes, cpu="AMD EPYC", **machine):
+    machine = {"cpu_model": cpu, **machine}
+    return {"compute_path": path, "wall_time_s": 60.0 * minutes, "machine": machine}
 
 
 def test_fraction_median_and_range_of_the_seeds_that_reach_the_goal(tmp_path):
@@ -36,7 +37,8 @@ def test_fraction_median_and_range_of_the_seeds_that_reach_the_goal(tmp_path):
     after = [False] * 140 + [True] * 60  # reaches 0.9 only past the budget
     _run(tmp_path, 0, early, done=_done("float32", 40))
     _run(tmp_path, 1, late, done=_done("float32", 50))
-    _run(tmp_path, 2, never, done=_done("float32", 46))
+    # recorded with the CPU's family and ISA, as runs are now
+    _run(tmp_path, 2, never, done=_done("float32", 46, cpu_family_model="25/1", cpu_isa="AVX2"))
     _run(tmp_path, 3, after, done=_done("bf16", 20, cpu="Intel Xeon"))
     groups = protocol([tmp_path], budget=15_000)
     assert list(groups) == [("raif", ENV_ID, "bf16"), ("raif", ENV_ID, "float32")]
@@ -46,7 +48,9 @@ def test_fraction_median_and_range_of_the_seeds_that_reach_the_goal(tmp_path):
     bf16 = groups[("raif", ENV_ID, "bf16")][0]
     assert bf16.first_step is None and bf16.success_rate == pytest.approx(0.1), "only episodes by the budget"
     table = format_protocol(groups, 15_000)
-    assert f"| raif | {ENV_ID} | float32 | 2 of 3 (67%) | 13,000 | 11,000 - 13,000 | 46 | AMD EPYC |" in table
+    cpus = "AMD EPYC; AMD EPYC (family 25 model 1, AVX2)"
+    row = f"| raif | {ENV_ID} | float32 | 2 of 3 (67%) | 13,000 | 11,000 - 13,000 | 46 | {cpus} |"
+    assert row in table
     assert f"| raif | {ENV_ID} | bf16 | 0 of 1 (0%) | not reached | - | 20 | Intel Xeon |" in table
     assert "| 2 | not reached (0.50) | 46 |" in table
 

@@ -8,7 +8,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["compute_path", "cpu_model", "machine", "versions"]
+__all__ = ["compute_path", "cpu_label", "cpu_model", "machine", "versions"]
 
 #: Distributions whose versions a result records (those installed; ``sb3_raif`` from its version file).
 PACKAGES = ("torch", "stable_baselines3", "rl_zoo3", "gymnasium", "minari", "ray", "mujoco", "metaworld")
@@ -40,9 +40,45 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def _cpu_family_model() -> str | None:
+    """``"family/model"`` of the CPU from ``/proc/cpuinfo`` (``"25/1"``: AMD Zen 3), or None:
+    the model name alone ("AMD EPYC" on a VM) does not tell CPU generations apart."""
+    fields: dict[str, str] = {}
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="ignore") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() in ("cpu family", "model") and key.strip() not in fields:
+                    fields[key.strip()] = value.strip()
+                if not line.strip():
+                    break  # the first processor's block is enough
+    except OSError:
+        return None
+    if "cpu family" not in fields or "model" not in fields:
+        return None
+    return f"{fields['cpu family']}/{fields['model']}"
+
+
+def cpu_label(info: dict[str, Any]) -> str:
+    """A CPU as results name it, from :func:`machine`'s record (or an older run's, which has only
+    some of the keys): ``"AMD EPYC (family 25 model 1, AVX2)"``, ``"... AVX512, native bf16)"``."""
+    name = str(info.get("cpu_model") or "unknown CPU")
+    details = []
+    if info.get("cpu_family_model"):
+        family, _, model = str(info["cpu_family_model"]).partition("/")
+        details.append(f"family {family} model {model}")
+    if info.get("cpu_isa"):
+        details.append(str(info["cpu_isa"]))
+    if info.get("cpu_bf16") and details:
+        details.append("native bf16")
+    return f"{name} ({', '.join(details)})" if details else name
+
+
 def machine() -> dict[str, object]:
-    """The OS, the CPU's model, whether it runs bf16 natively (AVX512-BF16 or AMX: the update's
-    bf16 path), the CPUs this process may use and the accelerator torch sees."""
+    """The OS, the CPU's model, family and model numbers and the vector instructions ATen runs
+    (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...), whether it runs bf16
+    natively (AVX512-BF16 or AMX: the update's bf16 path), the CPUs this process may use and the
+    accelerator torch sees."""
     import torch
 
     from sb3_raif.common.performance import bf16_supported
@@ -56,6 +92,8 @@ def machine() -> dict[str, object]:
         "platform": platform.platform(),
         "processor": platform.machine(),
         "cpu_model": cpu_model(),
+        "cpu_family_model": _cpu_family_model(),
+        "cpu_isa": torch.backends.cpu.get_cpu_capability(),
         "cpu_bf16": bf16_supported(torch.device("cpu")),
         "cpus": cpus,
         "gpu": gpu,

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from sb3_raif.common.metrics import success_rate
+from sb3_raif.common.provenance import cpu_label
 from sb3_raif.zoo.logs import ZooRun, find_runs, read_monitor_episodes
 from sb3_raif.zoo.report import agent_name, episodes_until, first_step_reaching
 
@@ -57,7 +58,7 @@ class RunOutcome:
         carried on past it), ``None`` where not recorded
     :param compute_path: ``"bf16"`` or ``"float32"`` (``done.json``), ``"unknown"`` for runs made
         before it was recorded
-    :param cpu_model: the CPU the run ran on, where recorded
+    :param cpu: the CPU the run ran on, where recorded (:func:`~sb3_raif.common.provenance.cpu_label`)
     :param trained_steps: the env steps the run trained (``done.json``), ``None`` where not recorded
     :param budget: the budget the outcome is taken at
     """
@@ -69,7 +70,7 @@ class RunOutcome:
     success_rate: float
     minutes: float | None
     compute_path: str
-    cpu_model: str | None
+    cpu: str | None
     trained_steps: int | None = None
     budget: int = 0
 
@@ -127,7 +128,7 @@ def run_outcome(run: ZooRun, budget: int, goal: float = 0.9, window: int = 100) 
         success_rate=success_rate(episodes["success"], window),
         minutes=None if seconds is None else seconds / 60.0,
         compute_path=str(done.get("compute_path", "unknown")),
-        cpu_model=done.get("machine", {}).get("cpu_model"),
+        cpu=cpu_label(done["machine"]) if done.get("machine") else None,
         trained_steps=None if done.get("num_timesteps") is None else int(done["num_timesteps"]),
         budget=budget,
     )
@@ -212,7 +213,7 @@ def format_protocol(
         hits = sorted(r.first_step for r in met if r.first_step is not None)
         spread = f"{hits[0]:,.0f} - {hits[-1]:,.0f}" if hits else "-"
         minutes = [r.minutes for r in group if r.minutes is not None]
-        cpus = sorted({r.cpu_model for r in group if r.cpu_model}) or ["not recorded"]
+        cpus = sorted({r.cpu for r in group if r.cpu}) or ["not recorded"]
         share = f"{len(met)} of {len(runs)} ({len(met) / len(runs):.0%})" if runs else "0 of 0"
         share += f"; {short} not run to {budget:,}" if short else ""
         median_minutes = f"{float(np.median(minutes)):.0f}" if minutes else "-"
