@@ -47,11 +47,13 @@ def test_every_registered_id_has_a_block():
         missing = [env_id for env_id in ids if env_id not in blocks]
         assert not missing, (algo, missing)
     raif = yaml.load((HYPERPARAMS_DIR / "raif.yml").read_text(), Loader=yaml.UnsafeLoader)
-    # the batches and horizons are the presets' own (the blocks do not repeat them): the authors' settings
+    # the batches and horizons are the presets' own, the authors' settings; mountain car's block
+    # halves the batch and acts on the posterior's mode (docs/notes/robustness.md)
     batches = {name: get_preset(name).group("batch") for name in ("tiny", "medium")}
     assert raif[ENV_ID]["preset"] == "tiny" and batches["tiny"] == dict(
         batch_size=16, sequence_length=64, imagination_horizon=8
     )
+    assert raif[ENV_ID]["batch_size"] == 8 and raif[ENV_ID]["policy_kwargs"] == "dict(acting_latent='mode')"
     reach = raif["sb3_raif/MetaWorld-reach-v0"]
     assert reach["preset"] == "medium" and batches["medium"] == dict(
         batch_size=6, sequence_length=20, imagination_horizon=4
@@ -59,7 +61,8 @@ def test_every_registered_id_has_a_block():
     assert reach["expert_data"] == "sb3_raif/metaworld-reach-expert-v0"
     for algo in ("raif", "dreamer", "daivpg", "himst"):
         for env_id, block in yaml.load(hyperparams_file(algo).read_text(), Loader=yaml.UnsafeLoader).items():
-            repeated = sorted(set(block) & set(get_preset(block["preset"]).group("batch")))
+            batch = get_preset(block["preset"]).group("batch")
+            repeated = sorted(key for key in set(block) & set(batch) if block[key] == batch[key])
             assert not repeated, f"{algo}.yml {env_id} repeats its preset's {repeated}"
 
 

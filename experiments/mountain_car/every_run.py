@@ -26,13 +26,14 @@ ENV_ID = "sb3_raif/PixelMountainCar-v0"
 #: (row label, log folders under :data:`RESULTS`); a seed found in two folders of one row is two runs.
 #: Every row below the first two changes one thing of the earlier defaults.
 SETTINGS: list[tuple[str, tuple[str, ...]]] = [
-    ("raif.yml's defaults (the authors' five choices; the protocol)", ("protocol",)),
+    ("the authors' 16 x 64 with their five choices (the protocol; raif.yml's before)", ("protocol",)),
     (
         "the earlier defaults (before the authors' five choices)",
         ("logs", "rerun_seed1", "default_seed3", "protocol_earlier"),
     ),
     (
-        "8 sequences a batch (twice the updates, the same rows), acting on the posterior's mode",
+        "raif.yml now: 8 sequences a batch (twice the updates, the same rows), "
+        "acting on the posterior's mode",
         ("b8_mode",),
     ),
     ("the same on the float32 path (`precision='float32'`)", ("b8_mode_f32",)),

@@ -6,11 +6,17 @@
 # One env instead of the authors' 4 (a 2-core CPU). Override with -n and -params key:value; a preset's
 # constants with -params "preset_kwargs:dict(kl_dyn=0.4)" (or a preset_kwargs: mapping in a block).
 
-# Pixel mountain car: the tiny preset (16 x 64 batches, H 8; the authors' gym_mtc block).
+# Pixel mountain car: the tiny preset (H 8; the authors' gym_mtc block) with two departures that make a
+# seed's outcome far less of a draw at make demo's budget (docs/notes/robustness.md): 8 sequences of 64
+# steps per update instead of the preset's 16 (twice the updates, each row replayed as often), and the
+# training episodes played on the posterior's mode. The authors' settings: -params batch_size:16
+# "policy_kwargs:dict(acting_latent='sample')".
 sb3_raif/PixelMountainCar-v0: &mountain_car
   policy: 'MultiCamPolicy'
   n_timesteps: !!float 1e6
   preset: 'tiny'
+  batch_size: 8
+  policy_kwargs: "dict(acting_latent='mode')"
   buffer_size: 500000
   train_ratio: 64
   learning_starts: 1024
