@@ -28,32 +28,30 @@ def versions() -> dict[str, str]:
     return out
 
 
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+def _cpuinfo() -> dict[str, str]:
+    """The ``key: value`` fields of ``/proc/cpuinfo``, each as the first processor that has it gives
+    it (empty where there is no such file)."""
+    fields: dict[str, str] = {}
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="ignore") as f:
             for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
+                key, sep, value = line.partition(":")
+                if sep:
+                    fields.setdefault(key.strip(), value.strip())
     except OSError:
         pass
-    return platform.processor() or platform.machine()
+    return fields
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    return _cpuinfo().get("model name") or platform.processor() or platform.machine()
 
 
 def _cpu_family_model() -> str | None:
     """``"family/model"`` of the CPU from ``/proc/cpuinfo`` (``"25/1"``: AMD Zen 3), or None:
     the model name alone ("AMD EPYC" on a VM) does not tell CPU generations apart."""
-    fields: dict[str, str] = {}
-    try:
-        with open("/proc/cpuinfo", encoding="ascii", errors="ignore") as f:
-            for line in f:
-                key, _, value = line.partition(":")
-                if key.strip() in ("cpu family", "model") and key.strip() not in fields:
-                    fields[key.strip()] = value.strip()
-                if not line.strip():
-                    break  # the first processor's block is enough
-    except OSError:
-        return None
+    fields = _cpuinfo()
     if "cpu family" not in fields or "model" not in fields:
         return None
     return f"{fields['cpu family']}/{fields['model']}"
