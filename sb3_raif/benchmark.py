@@ -163,14 +163,67 @@ def _name(spec: dict[str, Any]) -> str:
     return f"{spec['algo']} {spec['env_id']} seed {spec['seed']}"
 
 
-def _parse_hyperparams(items: list[str] | None) -> dict[str, dict[str, Any]]:
-    """``-params [algo.]key:value ...`` (rl-zoo3's syntax, evaluated the same way) per algorithm."""
+def _parse_hyperparams(items: list[str] | None, algos: list[str]) -> dict[str, dict[str, Any]]:
+    """``-params [algo.]key:value ...`` (rl-zoo3's syntax, evaluated the same way) per algorithm.
+
+    :raises ValueError: an item that is not ``[algo.]key:value`` with a Python value, or whose
+        ``algo.`` prefix is not among ``algos`` (it would apply to no run)
+    """
     out: dict[str, dict[str, Any]] = {}
     for item in items or []:
-        key, _, value = item.partition(":")
+        key, sep, value = item.partition(":")
         algo, _, name = key.rpartition(".")
-        out.setdefault(algo or "*", {})[name] = eval(value)
+        if not sep or not name.isidentifier() or not value.strip():
+            raise ValueError(f"-params {item!r}: expected [algo.]key:value, e.g. raif.batch_size:8")
+        if algo and algo not in algos:
+            raise ValueError(f"-params {item!r}: {algo!r} is not among --algos {','.join(algos)}")
+        try:
+            out.setdefault(algo or "*", {})[name] = eval(value)  # rl-zoo3 evaluates them so too
+        except Exception as error:  # any error of the user's expression, named with its item
+            raise ValueError(
+                f"-params {item!r}: the value {value!r} is not a Python expression that evaluates "
+                f"({type(error).__name__}: {error}); quote a string: {name}:\"'...'\""
+            ) from None
     return out
+
+
+def _check_runs(algos: list[str], envs: list[str], seeds: int) -> None:
+    """What every run needs, checked before Ray starts: each env registered, each (algo, env) a
+    block in the algorithm's hyperparameter file, at least one seed.
+
+    :raises ValueError: naming the env id or the missing block and what there is instead
+    """
+    import difflib
+
+    import gymnasium as gym
+    import yaml
+
+    from sb3_raif.zoo import hyperparams_file
+
+    if not algos or not envs:
+        raise ValueError("--algos and --envs each need at least one name")
+    if seeds < 1:
+        raise ValueError(f"--seeds must be >= 1 (seeds 0 .. N-1), got {seeds}")
+    registered = list(gym.registry)
+    for env_id in envs:
+        if env_id not in gym.registry:
+            close = difflib.get_close_matches(env_id, registered, n=3, cutoff=0.6)
+            hint = (
+                f"; did you mean {', '.join(close)}?"
+                if close
+                else " (this package's ids start with sb3_raif/)"
+            )
+            raise ValueError(f"unknown env id {env_id!r}{hint}")
+    for algo in algos:
+        path = hyperparams_file(algo)
+        with open(path) as handle:
+            blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
+        for env_id in envs:
+            if env_id not in blocks:
+                raise ValueError(
+                    f"{path.name} has no block for {env_id} (rl-zoo3 needs one per env): it has "
+                    f"{', '.join(sorted(map(str, blocks)))}"
+                )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -198,8 +251,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         for algo in algos:
             hyperparams_file(algo)
-        hyperparams = _parse_hyperparams(args.hyperparams)
-    except (FileNotFoundError, SyntaxError, NameError) as error:
+        _check_runs(algos, envs, args.seeds)
+        hyperparams = _parse_hyperparams(args.hyperparams, algos)
+    except (FileNotFoundError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     try:

@@ -30,7 +30,7 @@ def hyperparams_file(algo: str) -> Path:
     known = sorted(p.stem for p in HYPERPARAMS_DIR.glob("*.yml"))
     raise FileNotFoundError(
         f"no hyperparameter file for {algo!r}: looked at {', '.join(map(str, candidates))}; this package "
-        f"has {', '.join(known)} (pass --conf-file PATH, an rl-zoo3 style .yml)"
+        f"has {', '.join(known)} (a file of your own goes in ./zoo_hyperparams/{algo}.yml, rl-zoo3's format)"
     )
 
 

@@ -1,6 +1,7 @@
 """Multi-run benchmarks on local Ray, resumable runs, and the paper-style report of their logs."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -318,6 +319,36 @@ def test_cli_refuses_an_unknown_algorithm(capsys):
     assert "no hyperparameter file for 'nope'" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (
+            ["--envs", "sb3_raif/PixelMountainCar-v9"],
+            r"unknown env id 'sb3_raif/PixelMountainCar-v9'; did you mean",
+        ),
+        (
+            ["--envs", "sb3_raif/PixelMountainCar-State-v0"],
+            r"raif\.yml has no block for sb3_raif/PixelMountainCar-St",
+        ),
+        (["--seeds", "0"], r"--seeds must be >= 1"),
+        (["-params", "batch_size"], r"-params 'batch_size': expected \[algo\.\]key:value"),
+        (
+            ["-params", "batch_size:1/0"],
+            r"'1/0' is not a Python expression that evaluates \(ZeroDivisionError",
+        ),
+        (["-params", "sacc.batch_size:4"], r"'sacc' is not among --algos raif"),
+    ],
+)
+def test_cli_checks_envs_blocks_seeds_and_params_before_ray_starts(argv, match, capsys, monkeypatch):
+    import sb3_raif.benchmark as benchmark
+
+    monkeypatch.setattr(benchmark, "run_benchmark", lambda *a, **k: pytest.fail("Ray must not start"))
+    base = ["--algos", "raif", "--envs", ENV_ID, "--steps", "10", "--out", "x", "--seeds", "1"]
+    args = base + argv  # argparse keeps the last of a repeated option
+    assert benchmark_main(args) == 2
+    assert re.search(match, capsys.readouterr().err)
+
+
 def _zoo_run(root, algo, seed, config, rows, env_id=ENV_ID):
     """An rl-zoo3 run folder as the benchmark leaves it: Monitor CSV, args.yml, config.yml, done.json."""
     import yaml
@@ -373,3 +404,22 @@ def test_ablations_are_agents_of_their_own_across_folders(tmp_path, capsys):
     csv_file = next((tmp_path / "full").rglob("*.monitor.csv"))
     assert report_main([str(tmp_path / "full"), str(csv_file), "--out", str(tmp_path / "y")]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+def test_a_report_with_nothing_to_report_is_an_error(tmp_path, capsys):
+    from sb3_raif.report import main as report_main
+
+    _zoo_run(
+        tmp_path / "runs",
+        "raif",
+        0,
+        {"preset": "tiny"},
+        [(-60.0, 60, float(t), True, True) for t in range(5)],
+    )
+    with pytest.raises(ValueError, match=r"no episode of any run under .* had ended by env step 50"):
+        write_report(tmp_path / "runs", tmp_path / "report", until_step=50)
+    assert not (tmp_path / "report").exists()
+    with pytest.raises(ValueError, match="until_step must be a positive number"):
+        write_report(tmp_path / "runs", tmp_path / "report", until_step=0)
+    assert report_main([str(tmp_path / "runs"), "--label", "a", "--out", str(tmp_path / "cli")]) == 2
+    assert "--label names groups of run directories" in capsys.readouterr().err

@@ -419,3 +419,32 @@ def test_dual_buffer_temp_dir_and_pickle() -> None:
     gc.collect()
     assert not root.exists()
     assert not os.path.exists(str(root / "positive"))
+
+
+def _resident_bytes() -> int:
+    with open(f"/proc/{os.getpid()}/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/statm"), reason="reads the resident size from /proc")
+def test_a_buffer_built_after_a_freed_one_takes_no_ram_until_written() -> None:
+    """With RAIF(tune_cpu=True)'s allocator setting large blocks come from the heap; a buffer built
+    where a freed one was must still cost RAM only for the rows written (np.zeros would clear, and
+    so commit, the reused block: a second 1e6-row image buffer in one process took all of it)."""
+    from sb3_raif.common.performance import tune_cpu_allocator
+
+    tune_cpu_allocator()
+    images = spaces.Box(0, 255, (3, 64, 64), np.uint8)  # 12 KiB a row: 240 MiB for 20,000 rows
+    action = spaces.Box(-1, 1, (2,), np.float32)
+
+    def build() -> SequenceReplayBuffer:
+        return SequenceReplayBuffer(20_000, images, action, device="cpu", report_memory=False)
+
+    first = build()  # never written: none of its pages is resident
+    del first
+    gc.collect()
+    before = _resident_bytes()
+    second = build()
+    grown = _resident_bytes() - before
+    assert grown < 64 * 2**20, f"building a 240 MiB buffer took {grown / 2**20:.0f} MiB of RAM"
+    assert not second.observations.any() and second.observations.flags.writeable

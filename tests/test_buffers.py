@@ -316,6 +316,43 @@ def test_sampling_is_uniform_over_windows() -> None:
     assert np.all(np.abs(counts - 1 / 7) < 0.02)
 
 
+@settings(max_examples=30, deadline=None)
+@given(
+    lengths=st.lists(st.integers(1, 9), min_size=2, max_size=2),
+    capacity=st.integers(6, 30),
+    steps=st.integers(1, 40),
+    seq_len=st.integers(1, 5),
+)
+def test_without_running_episodes_only_ended_rows_are_sampled(
+    lengths: list[int], capacity: int, steps: int, seq_len: int
+) -> None:
+    """``replay_running_episodes=False`` (the authors' replay): no window reaches a row of an
+    episode that has not ended yet, and every window of the ended rows can still be drawn."""
+    venv = make_vec([[lengths[0]], [lengths[1]]], [[True], [False]])
+    buf = make_buffer(venv, capacity, replay_running_episodes=False)
+    everything = make_buffer(venv, capacity)
+    drv, drv_all = (
+        Driver(venv, buf),
+        Driver(make_vec([[lengths[0]], [lengths[1]]], [[True], [False]]), everything),
+    )
+    drv.step(steps)
+    drv_all.step(steps)
+    running = np.where(buf._in_episode, buf._rows_written - buf._ep_start, 0)
+    np.testing.assert_array_equal(
+        buf.valid_window_counts(seq_len),
+        np.maximum(everything.size_per_env() - running - seq_len + 1, 0),
+    )
+    if buf.n_valid_windows(seq_len) == 0:
+        with pytest.raises(ValueError, match="of ended episodes"):
+            buf.sample_indices(4, seq_len)
+        return
+    env_inds, rows = buf.sample_indices(256, seq_len)
+    for env, window in zip(env_inds, rows):
+        if buf._in_episode[env]:
+            counters = np.arange(buf._ep_start[env], buf._rows_written[env])
+            assert not set((counters % buf.buffer_size).tolist()) & set(window.tolist())
+
+
 # ---------------------------------------------------------------------------- dtypes and spaces
 
 
@@ -524,6 +561,9 @@ def test_truncate_last_trajectory() -> None:
     np.testing.assert_array_equal(buf.last_episode_rows(1), [0, 1, 2])
     assert buf.truncate_last_trajectory() == []  # nothing left to truncate
     drv.step(1)
+    # the next add reports the truncated episode as finished, so the caller labels it
+    assert [e for e, _ in buf.finished_episodes] == [1]
+    np.testing.assert_array_equal(buf.finished_episodes[0][1], [0, 1, 2])
     # env 1's next add starts a new episode: its obs (k=2, already stored) gets an is_first row
     assert buf.pos.tolist() == [5, 5]
     assert buf.is_first[3, 1] and obs_k(buf.observations[3, 1]) == 2

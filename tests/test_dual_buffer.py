@@ -1,11 +1,14 @@
 """The dual replay (M and M+), episode labelling by the self-revision, and their persistence."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from gymnasium import spaces
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 
 from sb3_raif.common.dual_buffer import DualSequenceReplayBuffer
+from sb3_raif.raif.callbacks import SelfRevisionCallback
 from sb3_raif.raif.self_revision import label_episode, preference_rates
 
 OBS = spaces.Box(0, 255, (3, 8, 8), np.uint8)
@@ -30,6 +33,33 @@ def run_episode(buffer, length, success_steps=(), terminal=True, env=0):
         obs = nxt
     assert len(finished) == 1
     return finished[0][1]
+
+
+def test_an_episode_closed_by_truncation_is_labelled_and_reaches_the_positive_buffer():
+    """learn() and load_replay_buffer() close the running episode (truncate_last_trajectory): the
+    next add() reports it with the episodes that ended there, so the self-revision labels it and a
+    success in it reaches M+ (on Meta-World an episode goes on after its success)."""
+    buffer = make_buffer()
+    obs = np.zeros((1, *OBS.shape), np.uint8)
+    for t in range(4):
+        nxt = np.full((1, *OBS.shape), t + 1, np.uint8)
+        buffer.add(
+            obs, nxt, np.zeros((1, 2), np.float32), np.zeros(1), np.array([False]), [{"is_success": t == 2}]
+        )
+        obs = nxt
+    (env, rows), *others = buffer.truncate_last_trajectory()
+    assert env == 0 and not others and len(rows) == 5
+    buffer.add(obs, obs + 1, np.zeros((1, 2), np.float32), np.zeros(1), np.array([False]), [{}])
+    revision = SelfRevisionCallback()
+    revision.model = SimpleNamespace(replay_buffer=buffer)
+    revision.on_rollout_end()
+    assert revision.episodes == revision.successful_episodes == 1
+    assert buffer.positive_episodes == 1
+    rho, weight = preference_rates(np.zeros(4, bool), np.array([0, 0, 1, 0], bool))
+    np.testing.assert_allclose(buffer.get_extra(0, rows, "rho"), np.append(rho, weight[-1]))
+    np.testing.assert_allclose(buffer.get_extra(0, rows, "refresh_weight"), np.append(weight, 0.0))
+    revision.on_rollout_end()
+    assert revision.episodes == 1, "labelled once"
 
 
 def test_success_flags_are_recorded_on_the_reached_row():

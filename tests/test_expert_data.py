@@ -49,3 +49,8 @@ def test_mismatched_dataset_fails_clearly(dataset):
 def test_unknown_dataset_lists_local_ones(dataset):
     with pytest.raises(FileNotFoundError, match="mc-seed"):
         RAIF("MultiCamPolicy", MC, expert_data="test/nope-v0", **FAST)
+
+
+def test_seed_data_larger_than_the_buffer_warns(dataset):
+    with pytest.warns(UserWarning, match=r"only its last 200 rows are kept \(raise buffer_size\)"):
+        RAIF("MultiCamPolicy", MC, expert_data=dataset, **{**FAST, "buffer_size": 200})

@@ -143,6 +143,19 @@ def test_unknown_env_algo_and_expert_errors(tmp_path):
         load_expert("td3", MC)
     with pytest.raises(ValueError, match="unknown expert 'bogus'"):
         load_expert("bogus", MC)
+    with pytest.raises(ValueError, match=r"n_timesteps must be >= 1"):
+        train_expert(MC_STATE, "ppo", n_timesteps=0, out=tmp_path)
+    with pytest.raises(ValueError, match=r"CartPole-v1 acts in Discrete\(2\): an expert here needs a Box"):
+        train_expert("CartPole-v1", "ppo", n_timesteps=10, out=tmp_path)
+
+
+def test_train_cli_names_a_bad_override(capsys):
+    from sb3_raif.experts.__main__ import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--env", MC_STATE, "-params", "learning_rate:abc"])
+    assert exit_info.value.code == 2
+    assert "-params learning_rate:abc: expected key:value items with Python values" in capsys.readouterr().err
 
 
 def test_cli_reports_errors_with_exit_code_2():

@@ -17,6 +17,7 @@ from sb3_raif.common.networks import (
     conv_stages,
     frozen,
     images_to_float,
+    init_trunc_normal_,
 )
 from sb3_raif.common.presets import get_preset
 
@@ -205,3 +206,26 @@ def test_encoder_matrix_path_reads_each_convs_geometry_and_activation():
     with torch.no_grad():
         fast = enc(images)
     torch.testing.assert_close(fast, enc(images).detach(), rtol=1e-5, atol=1e-5)
+
+
+def test_trunc_normal_init_is_the_authors_initialiser():
+    """Every dense and conv layer: a normal cut at two standard deviations with variance
+    1 / fan_avg (DreamerV3's ``winit: normal, fan: avg``), zero biases; zeroed outputs stay zero."""
+    torch.manual_seed(0)
+    dense, conv, head = (
+        nn.Linear(300, 500),
+        nn.Conv2d(16, 32, 4),
+        MLP(8, 1, 16, out_dim=3, zero_init_output=True),
+    )
+    init_trunc_normal_(nn.Sequential(dense, conv, head))
+    for weight, fan_in, fan_out in (
+        (dense.weight.detach(), 300, 500),
+        (conv.weight.detach(), 16 * 16, 32 * 16),
+    ):
+        std = math.sqrt(2.0 / (fan_in + fan_out))
+        assert abs(float(weight.std()) / std - 1.0) < 0.03
+        assert float(weight.abs().max()) <= 2.0 * std / 0.87962566 + 1e-6
+        assert abs(float(weight.mean())) < 0.05 * std
+    assert not dense.bias.any() and not conv.bias.any()
+    assert not head.out.weight.any() and not head.out.bias.any()
+    assert head.hidden[0].weight.std() > 0

@@ -143,3 +143,28 @@ def test_self_revision_labels_episodes_of_every_env():
     for i in range(2):
         rows = model.replay_buffer.last_episode_rows(i)
         assert model.replay_buffer.get_extra(i, rows, "rho")[-1] == 1.0
+
+
+def test_weight_init_trunc_normal_starts_every_part_as_the_authors_code(tmp_path):
+    import torch
+    from torch import nn
+
+    from sb3_raif.raif.behavior import Critic
+
+    model = RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(weight_init="trunc_normal"), **FAST)
+    policy = model.policy
+    ig = policy.info_gain
+    assert not ig.b_mean.any() and torch.all(ig.b_std == 2.0), "zero biases, the std head's +2 kept"
+    std = (2.0 / (ig.w_mean.shape[1] + ig.target_dim)) ** 0.5
+    assert float(ig.w_mean.detach().abs().max()) <= 2.0 * std / 0.87962566 + 1e-6
+    layers = (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)
+    biases = [m.bias for m in policy.modules() if isinstance(m, layers) and m.bias is not None]
+    assert biases and not any(bias.any() for bias in biases)
+    critic = next(m for m in policy.modules() if isinstance(m, Critic))
+    for slow, fast in zip(critic.slow.parameters(), critic.net.parameters()):
+        assert torch.equal(slow, fast), "the slow critic starts as the critic"
+    model.save(tmp_path / "model")
+    assert RAIF.load(tmp_path / "model").policy.weight_init == "trunc_normal"
+    assert RAIF("MultiCamPolicy", ENV_ID, **FAST).policy.weight_init == "torch"
+    with pytest.raises(ValueError, match="weight_init must be one of"):
+        RAIF("MultiCamPolicy", ENV_ID, policy_kwargs=dict(weight_init="xavier"), **FAST)

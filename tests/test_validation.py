@@ -91,6 +91,8 @@ def test_preset_kwargs_set_the_preset_fields():
     [
         (dict(deterr=48), ValueError, r"unknown preset_kwargs \['deterr'\].*sizes: deter, stoch"),
         (dict(acting_latent="mode"), ValueError, r"not preset fields \(policy arguments go in policy_kwargs"),
+        (dict(deter="big"), ValueError, r"Preset\.deter must be an int, got 'big' \(str\)"),
+        (dict(kl_dyn="0.5"), ValueError, r"Preset\.kl_dyn must be a number, got '0\.5'"),
         (
             "dict(deter=48)",
             TypeError,
@@ -217,3 +219,68 @@ def test_flat_settings_split_into_arguments_preset_kwargs_and_policy_kwargs():
         preset_kwargs={"kl_dyn": 0.4},
         policy_kwargs={"acting_latent": "mode"},
     )
+
+
+def test_policy_names_are_listed_and_a_dict_space_is_sent_to_multicampolicy():
+    with pytest.raises(
+        ValueError, match=r"'MultiInputPolicy' unknown to RAIF: expected one of \['CnnPolicy'"
+    ):
+        RAIF("MultiInputPolicy", ENV_ID, **SMALL)
+    cameras = spaces.Dict({"cam0": IMAGE, "cam1": IMAGE})
+    with pytest.raises(ValueError, match=r"for a Dict observation space .* RAIF\('MultiCamPolicy'"):
+        RAIF("MlpPolicy", SpaceEnv(cameras), **SMALL)
+
+
+def test_an_action_box_of_more_than_one_dimension_is_refused():
+    with pytest.raises(ValueError, match=r"1-D Box action space, got shape \(2, 2\)"):
+        RAIF("MultiCamPolicy", SpaceEnv(IMAGE, spaces.Box(-1, 1, (2, 2), np.float32)), **SMALL)
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(success_discount=5.0), ValueError, r"success_discount must lie in \[0, 1\]"),
+        (dict(failure_decay=-3), ValueError, r"failure_decay must lie in \[0, 1\]"),
+        (dict(expert_data=5), TypeError, "expert_data must be a Minari dataset id or a path"),
+    ],
+)
+def test_self_revision_rates_and_the_seed_data_are_checked_at_construction(kwargs, error, match):
+    with pytest.raises(error, match=match):
+        RAIF("MultiCamPolicy", ENV_ID, **SMALL, **kwargs)
+
+
+def test_predict_checks_episode_start_against_the_batch():
+    model = RAIF("MultiCamPolicy", ENV_ID, **SMALL)
+    obs = np.stack([model.env.observation_space.sample() for _ in range(2)])
+    _, state = model.predict(obs, episode_start=True)  # one flag for every observation
+    model.predict(obs, state=state, episode_start=np.array([False, True]))
+    with pytest.raises(ValueError, match=r"one flag per observation, shape \(2,\), got shape \(1,\)"):
+        model.predict(obs, state=state, episode_start=[True])
+
+
+def test_a_replay_buffer_of_another_env_or_a_missing_file_is_refused(tmp_path):
+    pixels = RAIF("MultiCamPolicy", ENV_ID, **SMALL)
+    other = RAIF("MultiCamPolicy", SpaceEnv(IMAGE), **SMALL)
+    other.save_replay_buffer(tmp_path / "other")
+    with pytest.raises(ValueError, match=r"holds observations Box\(0, 255, \(3, 16, 16\).*this model has"):
+        pixels.load_replay_buffer(tmp_path / "other")
+    with pytest.raises(
+        FileNotFoundError, match=r"no replay buffer file at .*nope\.pkl \(nor .*nope\.pkl\.pkl\)"
+    ):
+        pixels.load_replay_buffer(tmp_path / "nope.pkl")
+
+
+def test_a_file_of_another_algorithm_names_it(tmp_path):
+    from stable_baselines3 import SAC
+
+    Dreamer("MultiCamPolicy", ENV_ID, **SMALL).save(tmp_path / "dreamer")
+    with pytest.raises(
+        ValueError, match=r"saved by Dreamer: load it with Dreamer\.load\(\), not RAIF\.load\(\)"
+    ):
+        RAIF.load(tmp_path / "dreamer")
+    assert Dreamer.load(tmp_path / "dreamer").saved_by == "Dreamer"
+    SAC("MlpPolicy", "Pendulum-v1", buffer_size=100).save(tmp_path / "sac")
+    with pytest.raises(
+        ValueError, match=r"saved by another algorithm \(its policy comes from stable_baselines3"
+    ):
+        RAIF.load(tmp_path / "sac")

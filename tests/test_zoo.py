@@ -190,6 +190,13 @@ def test_usage_error():
     assert error.value.code == 2
 
 
+def test_an_algorithm_without_a_hyperparameter_file_is_a_usage_error(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--algo", "raiff", "--env", "sb3_raif/PixelMountainCar-v0"])
+    assert exit_info.value.code == 2
+    assert "error: no hyperparameter file for 'raiff'" in capsys.readouterr().err
+
+
 def test_continue_from_a_checkpoint_loads_its_replay_buffer(workdir, capsys):
     from sb3_raif.common.checkpoints import checkpoint_of, latest_checkpoint
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import mmap
 import os
 import pickle
 import re
@@ -250,6 +251,33 @@ def _prepare_storage_dir(path: Path) -> None:
             (path / name).unlink(missing_ok=True)
 
 
+#: arrays from this size on get pages of their own (:func:`lazy_zeros`); smaller ones come from malloc
+_LAZY_MIN_BYTES = 1 << 20
+
+
+def lazy_zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+    """A zero-filled array whose memory the OS provides page by page, as rows are written.
+
+    Large arrays live in an anonymous ``mmap`` of their own. ``np.zeros`` is lazy only while
+    ``malloc`` maps large blocks itself: with ``RAIF(tune_cpu=True)``'s allocator setting
+    (``M_MMAP_MAX = 0``, docs/speed.md) they come from the heap, and ``calloc`` clears a block that
+    an earlier buffer freed there, which commits all of it: a second 1e6-row image buffer in one
+    process would take its whole capacity of RAM at once.
+
+    :param shape: array shape
+    :param dtype: numpy dtype
+    :return: a writable C-contiguous array of zeros
+    """
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if nbytes < _LAZY_MIN_BYTES:
+        return np.zeros(shape, dtype=dtype)
+    pages = mmap.mmap(-1, nbytes)  # unmapped when the last array viewing it is freed
+    if hasattr(mmap, "MADV_HUGEPAGE"):  # as numpy asks for its own large arrays on Linux
+        pages.madvise(mmap.MADV_HUGEPAGE)
+    return np.frombuffer(pages, dtype=dtype).reshape(shape)
+
+
 def _file_suffix(dtype: Any) -> str:
     dt = np.dtype(dtype)
     return "bool" if dt.kind == "b" else f"{dt.kind}{dt.itemsize * 8}"
@@ -311,9 +339,7 @@ class StorageMixin:
         :return: a zero-filled array (``np.memmap`` with disk storage)
         """
         if self.storage != "disk" or int(np.prod(shape, dtype=np.int64)) == 0:
-            # np.zeros is lazily backed by the OS, so untouched pages cost no RAM until written
-            # (and an empty array cannot be memory-mapped).
-            return np.zeros(shape, dtype=dtype)
+            return lazy_zeros(shape, dtype)  # (an empty array cannot be memory-mapped to a file)
         stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", name).lstrip(".") or "array"
         suffix = _file_suffix(dtype)
         filename, i = f"{stem}.{suffix}", 1
@@ -421,7 +447,7 @@ class StorageMixin:
     def _trimmed_state(self, state: dict[str, Any]) -> dict[str, Any]:
         """Memory storage before the ring wraps: only the rows written so far are pickled.
 
-        The arrays are allocated at full capacity (``np.zeros``, so unwritten pages cost no RAM),
+        The arrays are allocated at full capacity (:func:`lazy_zeros`: unwritten pages cost no RAM),
         but pickling them whole would write every unwritten row too: a 5e5-row buffer of 64x64
         images is a 6 GB file after 5,000 env steps. :meth:`__setstate__` pads them back.
         """
@@ -446,7 +472,7 @@ class StorageMixin:
         def pad(array: Any) -> Any:
             if not isinstance(array, np.ndarray):
                 return array
-            full = np.zeros((capacity, *array.shape[1:]), dtype=array.dtype)
+            full = lazy_zeros((capacity, *array.shape[1:]), dtype=array.dtype)
             full[: len(array)] = array
             return full
 

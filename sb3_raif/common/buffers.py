@@ -173,6 +173,10 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
     :param report_memory: log the size report at setup (logger ``sb3_raif.buffers``, INFO) and warn
         with :class:`ReplayBufferMemoryWarning` when the buffer will not fit in the available RAM
         (memory storage) or free disk space (disk storage); see :meth:`memory_report`
+    :param replay_running_episodes: sample windows that reach into an env's unfinished episode, so
+        a row can be replayed one step after it was stored (DreamerV3's online replay). ``False``
+        samples only the rows of ended episodes, as the R-AIF authors' replay, which stores an
+        episode once it has ended and been labelled
     """
 
     observations: np.ndarray | dict[str, np.ndarray]
@@ -199,6 +203,7 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         storage: str = "memory",
         storage_path: str | os.PathLike | None = None,
         report_memory: bool = True,
+        replay_running_episodes: bool = True,
     ):
         _check_arguments(buffer_size, observation_space, n_envs, optimize_memory_usage, storage, storage_path)
         super().__init__(buffer_size, observation_space, action_space, device, n_envs=n_envs)
@@ -207,6 +212,7 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         self.buffer_size = max(buffer_size // n_envs, 1)
         self.optimize_memory_usage = False
         self.handle_timeout_termination = handle_timeout_termination
+        self.replay_running_episodes = bool(replay_running_episodes)
         self.extra_defaults = _extra_defaults(extra_keys)
         self.extra_keys: tuple[str, ...] = tuple(self.extra_defaults)
         if isinstance(info_keys, str):
@@ -246,6 +252,8 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
     def __setstate__(self, state: dict[str, Any]) -> None:
         if "_rng" not in state:  # pickles from before the buffer had its own generator
             state = {**state, "_rng": np.random.default_rng(np.random.randint(0, 2**63 - 1, dtype=np.int64))}  # noqa: NPY002
+        state.setdefault("_truncated_unreported", [])  # pickles from before truncations were reported
+        state.setdefault("replay_running_episodes", True)  # and from before the switch
         super().__setstate__(state)
 
     def _obs_arrays(self) -> dict[str, np.ndarray]:
@@ -287,6 +295,8 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         self._last_ep_start = np.full(n, -1, dtype=np.int64)
         self._last_ep_end = np.full(n, -1, dtype=np.int64)
         self.finished_episodes: list[tuple[int, np.ndarray]] = []
+        # Episodes closed by truncate_last_trajectory(), reported with the next add()'s finished ones.
+        self._truncated_unreported: list[tuple[int, np.ndarray]] = []
         self._update_positions()
 
     def _update_positions(self) -> None:
@@ -449,9 +459,10 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         :param reward: rewards, ``(n_envs,)``
         :param done: episode ended (termination or truncation), ``(n_envs,)``
         :param infos: one info dict per env; ``"TimeLimit.truncated"`` marks truncations
-        :return: ``(env_index, row_indices)`` for each episode that ended in this call (also kept
-            in ``self.finished_episodes`` until the next ``add()``), so the caller can label them
-            with :meth:`set_extra`
+        :return: ``(env_index, row_indices)`` for each episode that ended in this call, after those
+            that :meth:`truncate_last_trajectory` closed since the last ``add()`` (also kept in
+            ``self.finished_episodes`` until the next ``add()``), so the caller can label them with
+            :meth:`set_extra`
         """
         n = self.n_envs
         obs_d = self._as_obs_batch(obs, n, "obs")
@@ -462,7 +473,8 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         if len(infos) != n:
             raise ValueError(f"infos: expected {n} info dicts, got {len(infos)}")
 
-        finished: list[tuple[int, np.ndarray]] = []
+        # A truncated episode is as finished as one that ended here: it is labelled with them.
+        finished, self._truncated_unreported = self._truncated_unreported, []
         zero_action = np.zeros((1, self.action_dim), dtype=np.float32)
         false1 = np.zeros(1, dtype=bool)
         for i in range(n):
@@ -582,8 +594,9 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         """Mark the unfinished episode of every env as ended (truncated, not terminal).
 
         Sets ``is_last`` on each such episode's newest row; the next :meth:`add` for that env starts
-        a new episode with an ``is_first`` row. Maps SB3's
-        ``load_replay_buffer(path, truncate_last_traj=True)``.
+        a new episode with an ``is_first`` row and reports the truncated episodes first in its
+        ``finished_episodes``, so they are labelled (and a success reaches M+) like any ended one.
+        Maps SB3's ``load_replay_buffer(path, truncate_last_traj=True)``.
 
         :return: ``(env_index, row_indices)`` of the episodes that were truncated
         """
@@ -593,6 +606,7 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
             newest = (int(self._rows_written[i]) - 1) % self.buffer_size
             self.is_last[newest, i] = True
             truncated.append((i, self._finish_episode(i)))
+        self._truncated_unreported.extend(truncated)
         return truncated
 
     # ------------------------------------------------------------------ per-row access
@@ -707,13 +721,22 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
 
         A window lies within the stored rows of one env in chronological order; once the ring is
         full, chronological order starts at the write position, so no window crosses the seam
-        between newest and oldest data.
+        between newest and oldest data. With ``replay_running_episodes=False`` the rows of an
+        env's unfinished episode (its newest) are left out as well.
 
         :param seq_len: window length
         :return: int64 array ``(n_envs,)``
         """
         seq_len = self._check_seq_len(seq_len)
-        return np.maximum(self.size_per_env() - seq_len + 1, 0)
+        return np.maximum(self._sampleable_rows() - seq_len + 1, 0)
+
+    def _sampleable_rows(self) -> np.ndarray:
+        """Per env, the stored rows a window may cover: from the oldest, in chronological order."""
+        rows = self.size_per_env()
+        if self.replay_running_episodes:
+            return rows
+        running = np.where(self._in_episode, self._rows_written - self._ep_start, 0)
+        return np.maximum(rows - running, 0)
 
     def n_valid_windows(self, seq_len: int) -> int:
         """:return: total number of valid windows of ``seq_len`` rows over all envs."""
@@ -738,9 +761,15 @@ class SequenceReplayBuffer(StorageMixin, BaseBuffer):
         counts = self.valid_window_counts(seq_len)
         total = int(counts.sum())
         if total == 0:
+            ended = (
+                ""
+                if self.replay_running_episodes
+                else f", of ended episodes {self._sampleable_rows().tolist()} (replay_running_episodes=False)"
+            )
             raise ValueError(
                 f"No window of seq_len={seq_len} consecutive rows in one env yet: rows stored per env "
-                f"{self.size_per_env().tolist()} (total {self.size()}), need at least {seq_len} in one env"
+                f"{self.size_per_env().tolist()} (total {self.size()}){ended}, "
+                f"need at least {seq_len} in one env"
             )
         # Uniform over the union of all envs' windows: draw a global window number, then map it to
         # (env, offset) through the cumulative counts.

@@ -44,6 +44,8 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
         ``positive/`` subdirectory, so one directory (and one temp dir when None) holds both
     :param report_memory: log one size report for M and M+ together at setup, and warn when they
         will not fit (see :meth:`SequenceReplayBuffer.memory_report`)
+    :param replay_running_episodes: M samples windows that reach into an unfinished episode (see
+        :class:`SequenceReplayBuffer`); M+ only ever holds ended episodes
     """
 
     def __init__(
@@ -61,6 +63,7 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
         storage: str = "memory",
         storage_path: str | os.PathLike | None = None,
         report_memory: bool = True,
+        replay_running_episodes: bool = True,
     ):
         keys = dict.fromkeys(RAIF_EXTRA_KEYS, 0.0)
         keys.update(extra_keys if isinstance(extra_keys, Mapping) else dict.fromkeys(extra_keys, 0.0))
@@ -79,6 +82,7 @@ class DualSequenceReplayBuffer(SequenceReplayBuffer):
             storage_path=storage_path,
             # M and M+ are reported (and checked against RAM or disk) together, below.
             report_memory=False,
+            replay_running_episodes=replay_running_episodes,
         )
         size = positive_buffer_size if positive_buffer_size is not None else buffer_size
         self.positive = SequenceReplayBuffer(

@@ -10,6 +10,8 @@
   concatenated, symlog'd and fed to an MLP; the embedding is the concatenation of both parts.
 * :func:`frozen`: context manager switching off ``requires_grad`` of modules (used to keep the
   actor loss out of the world model and the critic, see :mod:`sb3_raif.raif.behavior`).
+* :func:`init_trunc_normal_`: the authors' (DreamerV3's) weight initialiser for every layer of a
+  module, ``RAIFPolicy(weight_init="trunc_normal")``.
 
 Conv work always runs on one flattened batch: leading dimensions ``(B, T, ...)`` are folded into
 one before the convolutions and restored after. Convolutions run in ``channels_last`` memory
@@ -19,6 +21,7 @@ format, so the channel LayerNorm is a contiguous last-dimension LayerNorm withou
 from __future__ import annotations
 
 import contextlib
+import math
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Any
 
@@ -42,7 +45,14 @@ __all__ = [
     "conv_stages",
     "frozen",
     "images_to_float",
+    "init_trunc_normal_",
+    "trunc_normal_fan_avg_",
 ]
+
+#: ``RAIFPolicy(weight_init=...)``: PyTorch's layer defaults, or the authors' initialiser
+WEIGHT_INITS = ("torch", "trunc_normal")
+#: std of a standard normal truncated to [-2, 2]: dividing by it gives the kept values unit variance
+_TRUNCATED_STD = 0.87962566103423978
 
 
 # ----------------------------------------------------------------------------------------------
@@ -587,3 +597,39 @@ class MultiDecoder(nn.Module):
         :return: ``{image_key: (..., C_k, H, W) in [-1, 1] space, vector_key: (..., n_k) raw}``.
         """
         return self.split(self.decode_images(feat), self.decode_vectors(feat))
+
+
+def trunc_normal_fan_avg_(weight: torch.Tensor, fan_in: int, fan_out: int) -> None:
+    """Fill ``weight`` in place as the authors' code initialises every layer (DreamerV3's
+    ``winit: normal, fan: avg``): a normal cut at two of its standard deviations, scaled so that the
+    values have variance ``1 / fan_avg``, ``fan_avg = (fan_in + fan_out) / 2``.
+
+    :param weight: any shape; its values are drawn independently
+    :param fan_in: inputs of one output unit (``in_channels * kernel area`` for a convolution)
+    :param fan_out: outputs fed by one input unit (``out_channels * kernel area``)
+    """
+    std = math.sqrt(2.0 / max(fan_in + fan_out, 1)) / _TRUNCATED_STD
+    with torch.no_grad():
+        nn.init.trunc_normal_(weight, 0.0, std, -2.0 * std, 2.0 * std)
+
+
+def init_trunc_normal_(module: nn.Module) -> None:
+    """Re-initialise every ``Linear``, ``Conv2d`` and ``ConvTranspose2d`` in ``module`` as the
+    authors' code does: :func:`trunc_normal_fan_avg_` weights and zero biases.
+
+    A layer whose weight is all zero stays zero: those are the outputs that start at 0 on purpose
+    (the reward head and the critic, DreamerV3's ``outscale: 0``). LayerNorm affines keep their
+    ones and zeros, as in the authors' code.
+    """
+    for layer in module.modules():
+        if not isinstance(layer, (nn.Linear, nn.Conv2d, nn.ConvTranspose2d)) or not layer.weight.any():
+            continue
+        if isinstance(layer, nn.Linear):
+            fan_in, fan_out = layer.in_features, layer.out_features
+        else:
+            area = math.prod(layer.kernel_size)
+            fan_in, fan_out = layer.in_channels * area, layer.out_channels * area
+        trunc_normal_fan_avg_(layer.weight, fan_in, fan_out)
+        if layer.bias is not None:
+            with torch.no_grad():
+                layer.bias.zero_()

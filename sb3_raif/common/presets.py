@@ -31,6 +31,7 @@ Use :func:`get_preset` to fetch a preset with overrides, e.g.
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -245,6 +246,28 @@ class Preset:
     ig_clip: float = 100.0
     name: str = field(default="custom", compare=False)
 
+    def _check_types(self) -> None:
+        """Each field of its declared type: ``deter="big"`` names the field, not ``int()``."""
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            declared = str(f.type)  # "int", "float", "float | None", ... (postponed annotations)
+            if declared.endswith("| None"):
+                if value is None:
+                    continue
+                declared = declared[: -len("| None")].strip()
+            if declared == "bool":
+                ok, kind = isinstance(value, bool), "a bool"
+            elif declared == "int":
+                ok, kind = isinstance(value, numbers.Integral) and not isinstance(value, bool), "an int"
+            elif declared == "float":
+                ok, kind = isinstance(value, numbers.Real) and not isinstance(value, bool), "a number"
+            elif declared == "str":
+                ok, kind = isinstance(value, str), "a string"
+            else:
+                continue
+            if not ok:
+                raise ValueError(f"Preset.{f.name} must be {kind}, got {value!r} ({type(value).__name__})")
+
     def __setstate__(self, state: dict[str, Any]) -> None:
         """Unpickle, also a preset saved by an earlier version (a model saved before these fields).
 
@@ -272,6 +295,7 @@ class Preset:
                 object.__setattr__(self, f.name, f.default)
 
     def __post_init__(self) -> None:
+        self._check_types()
         positive = (
             "deter", "stoch", "classes", "rssm_units", "cnn_depth", "cnn_min_res", "mlp_units",
             "head_units", "actor_units", "ig_units", "ig_members", "batch_size", "sequence_length",

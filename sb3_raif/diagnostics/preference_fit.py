@@ -53,7 +53,10 @@ def fit_preferences(
     policy = model.policy
     crspp = policy.crspp
     if crspp is None:
-        raise ValueError("fit_preferences needs the CRSPP model: this RAIF was built with use_crspp=False")
+        raise ValueError(
+            "fit_preferences needs the CRSPP model: this model was built without it "
+            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
+        )
     if updates < 1:
         raise ValueError(f"updates must be >= 1, got {updates}")
     buffer = model.replay_buffer

@@ -24,7 +24,20 @@ def _store_dict():
         from rl_zoo3.utils import StoreDict
     except ImportError:  # pragma: no cover - rl-zoo3 is needed for training anyway
         return None
-    return StoreDict
+
+    class CheckedStoreDict(StoreDict):
+        """rl-zoo3's ``key:value`` parser, whose errors become a usage error naming the items."""
+
+        def __call__(self, parser, namespace, values, option_string=None):  # type: ignore[no-untyped-def]
+            try:
+                super().__call__(parser, namespace, values, option_string)
+            except Exception as error:  # the user's expressions can raise anything
+                parser.error(
+                    f"{option_string} {' '.join(values)}: expected key:value items with Python values, "
+                    f"e.g. learning_rate:0.001 ({type(error).__name__}: {error})"
+                )
+
+    return CheckedStoreDict
 
 
 def _parser() -> argparse.ArgumentParser:

@@ -145,6 +145,22 @@ def _clean(folder: Path) -> None:
         monitor.unlink()
 
 
+def _check_box_actions(env_id: str) -> None:
+    """An expert here makes seed data for continuous-action agents: refuse other action spaces now,
+    not after training (its evaluation clips actions to a Box)."""
+    import gymnasium as gym
+
+    probe = gym.make(env_id)
+    try:
+        space = probe.action_space
+    finally:
+        probe.close()
+    if not isinstance(space, gym.spaces.Box):
+        raise ValueError(
+            f"{env_id} acts in {space}: an expert here needs a Box action space (continuous actions)"
+        )
+
+
 def train_expert(
     env_id: str,
     algo: str = "ppo",
@@ -181,7 +197,10 @@ def train_expert(
     :param args: the CLI arguments, recorded by rl-zoo3 in ``args.yml``
     :return: the contents of ``expert.json``
     """
+    if n_timesteps is not None and n_timesteps < 1:
+        raise ValueError(f"n_timesteps must be >= 1 (None: the hyperparameter file's), got {n_timesteps}")
     twin = state_env_id(env_id)
+    _check_box_actions(twin)
     if twin != env_id and verbose:
         print(f"{env_id} is a pixel env: training on its state twin {twin}")
     algo = algo.lower()

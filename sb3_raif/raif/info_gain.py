@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_raif.common import performance
+from sb3_raif.common.networks import trunc_normal_fan_avg_
 from sb3_raif.common.presets import Preset
 from sb3_raif.raif.world_model import tensors_to_floats
 
@@ -424,6 +425,23 @@ class InfoGainEnsemble(nn.Module):
         with torch.no_grad():
             # +2 of DreamerV3's bounded std, folded into the bias: sigma starts near max_std.
             self.b_std.add_(2.0)
+
+    def init_trunc_normal_(self) -> None:
+        """The authors' initialiser for the members (see
+        :func:`~sb3_raif.common.networks.trunc_normal_fan_avg_`): each layer's weights over its fans,
+        zero biases; the std head's bias keeps the +2 of the bounded std."""
+        in_dim = self.feat_dim + self.action_dim
+        units = self.w_mean.shape[1]  # the heads' input: the hidden width when there are hidden layers
+        if self.hidden_layers > 0:
+            for w in (self.w_feat, self.w_action):
+                trunc_normal_fan_avg_(w, in_dim, units)
+            for w in self.w_hidden:
+                trunc_normal_fan_avg_(w, units, units)
+        for w in (self.w_mean, self.w_std):
+            trunc_normal_fan_avg_(w, w.shape[1], self.target_dim)
+        with torch.no_grad():
+            self.b_mean.zero_()
+            self.b_std.fill_(2.0)
 
     @staticmethod
     def _init_uniform(params: list[nn.Parameter], fan_in: int) -> None:

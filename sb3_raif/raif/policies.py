@@ -24,10 +24,10 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
-from sb3_raif.common.networks import MultiDecoder
+from sb3_raif.common.networks import WEIGHT_INITS, MultiDecoder, init_trunc_normal_
 from sb3_raif.common.performance import flush_denormals, resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
-from sb3_raif.raif.behavior import Behavior
+from sb3_raif.raif.behavior import Behavior, Critic
 from sb3_raif.raif.preference import cosine_to_target
 from sb3_raif.raif.world_model import (
     WorldModel,
@@ -106,6 +106,11 @@ class RAIFPolicy(BasePolicy):
         replayed sequence (steps ``0, k, 2k, ...``), so its cost is about ``1 / k`` of a decoder
         pass over the batch; neighbouring frames of a sequence are nearly the same picture, so it
         sees almost the same scenes. ``1`` trains it on every row
+    :param weight_init: ``"torch"`` (the default): PyTorch's layer initialisers (uniform within
+        ``1 / sqrt(fan_in)``, biases too); ``"trunc_normal"``: the authors' (DreamerV3's), a normal
+        cut at two standard deviations with variance ``1 / fan_avg`` for every dense and conv layer
+        and the IG members, zero biases (docs/raif.md, the departures). The outputs that start at
+        zero (reward head, critic) start at zero either way
     :param optimizer_class: optimiser class (Adam)
     :param optimizer_kwargs: extra optimiser arguments
     :param preset_overrides: any :class:`~sb3_raif.common.presets.Preset` field, e.g. ``deter=256``
@@ -126,6 +131,7 @@ class RAIFPolicy(BasePolicy):
         acting_latent: str = "sample",
         preference_decoder: bool | None = None,
         preference_decoder_stride: int = 4,
+        weight_init: str = "torch",
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
         **preset_overrides: Any,
@@ -156,6 +162,9 @@ class RAIFPolicy(BasePolicy):
         if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
             raise ValueError(f"preference_decoder_stride must be an int >= 1, got {stride!r}")
         self.preference_decoder_stride = preference_decoder_stride
+        if weight_init not in WEIGHT_INITS:
+            raise ValueError(f"weight_init must be one of {WEIGHT_INITS}, got {weight_init!r}")
+        self.weight_init = weight_init
         self.preset = get_preset(preset, **preset_overrides)
         self.use_crspp, self.use_ig, self.use_actor_refresh = use_crspp, use_ig, use_actor_refresh
         resolve_precision(precision, th.device("cpu"))  # validates the name now; resolved per device later
@@ -201,6 +210,8 @@ class RAIFPolicy(BasePolicy):
             if self.use_ig
             else None
         )
+        if self.weight_init == "trunc_normal":
+            self._init_trunc_normal()
         kwargs = dict(self.optimizer_kwargs or {})
         if (
             self.fused_kernels
@@ -236,9 +247,22 @@ class RAIFPolicy(BasePolicy):
                 self.preference_decoder = MultiDecoder(
                     self.world_model.feat_dim, *_decoder_shapes(self.world_model), p
                 )
+                if self.weight_init == "trunc_normal":
+                    init_trunc_normal_(self.preference_decoder)
             self.preference_decoder_optimizer = optimizer(
                 self.preference_decoder.parameters(), lr=lr_schedule(1), eps=p.model_eps, **kwargs
             )
+
+    def _init_trunc_normal(self) -> None:
+        """``weight_init="trunc_normal"``: every built part as the authors' code initialises it."""
+        for part in (self.world_model, self.behavior, self.crspp):
+            if part is not None:
+                init_trunc_normal_(part)
+        if self.info_gain is not None:
+            self.info_gain.init_trunc_normal_()
+        for module in self.modules():
+            if isinstance(module, Critic):  # its slow copy starts as the critic, as before
+                module.slow.load_state_dict(module.net.state_dict())
 
     def _make_behavior(self) -> Any:
         """The actor and the critic (imagination actor-critic, eq. 6-10); a policy that learns its
@@ -259,6 +283,7 @@ class RAIFPolicy(BasePolicy):
             acting_latent=self.acting_latent,
             preference_decoder=self.use_preference_decoder,
             preference_decoder_stride=self.preference_decoder_stride,
+            weight_init=self.weight_init,
         )
         return data
 
@@ -600,8 +625,8 @@ class RAIFPolicy(BasePolicy):
 
         :param observation: one observation or a batch (one per env)
         :param state: the previous state; ``None`` starts fresh episodes
-        :param episode_start: ``(n,)`` bool; where true the state is reset. Default: true when
-            ``state`` is None, false otherwise
+        :param episode_start: ``(n,)`` bool (or one bool for every observation); where true the
+            state is reset. Default: true when ``state`` is None, false otherwise
         :param deterministic: use the posterior and actor modes
         :return: actions in the action space's bounds and the next state
         """
@@ -610,10 +635,14 @@ class RAIFPolicy(BasePolicy):
         n = self._batch_size(obs_tensor)
         if state is None:
             state = self.initial_state(n)
-            starts = np.ones(n, dtype=bool) if episode_start is None else np.asarray(episode_start, bool)
+            starts = (
+                np.ones(n, dtype=bool) if episode_start is None else self._episode_starts(episode_start, n)
+            )
         else:
             state = RAIFState(*state)
-            starts = np.zeros(n, dtype=bool) if episode_start is None else np.asarray(episode_start, bool)
+            starts = (
+                np.zeros(n, dtype=bool) if episode_start is None else self._episode_starts(episode_start, n)
+            )
             if state.deter.shape[0] != n:
                 raise ValueError(
                     f"state is for {state.deter.shape[0]} envs but the observation batch has {n}"
@@ -625,6 +654,18 @@ class RAIFPolicy(BasePolicy):
         if not vectorized:
             actions = actions.squeeze(axis=0)
         return actions, new_state
+
+    @staticmethod
+    def _episode_starts(episode_start: Any, n: int) -> np.ndarray:
+        """``episode_start`` as ``(n,)`` bool: one flag per observation, or one for all of them."""
+        starts = np.asarray(episode_start, dtype=bool)
+        if starts.ndim == 0:
+            return np.full(n, bool(starts))
+        if starts.shape != (n,):
+            raise ValueError(
+                f"episode_start must hold one flag per observation, shape ({n},), got shape {starts.shape}"
+            )
+        return starts
 
     @staticmethod
     def _batch_size(obs: PyTorchObs) -> int:

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import inspect
 import io
+import json
+import os
 import pathlib
 import pickle
 import sys
 import warnings
+import zipfile
 from collections.abc import Iterable
 from dataclasses import fields
 from typing import Any, ClassVar, TypeVar
@@ -178,38 +181,59 @@ class RAIF(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ):
-        super().__init__(
-            policy,
-            env,
-            learning_rate,
-            buffer_size=buffer_size,
-            learning_starts=learning_starts,
-            batch_size=batch_size or 0,
-            gamma=gamma,
-            train_freq=(1, "step"),
-            gradient_steps=-1,
-            # A switched-off M+ is not built: the plain buffer then (no second ring, no memory).
-            replay_buffer_class=replay_buffer_class  # type: ignore[arg-type]
-            or (DualSequenceReplayBuffer if use_positive_buffer else SequenceReplayBuffer),
-            replay_buffer_kwargs=replay_buffer_kwargs,
-            policy_kwargs=policy_kwargs,
-            stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose,
-            device=device,
-            seed=seed,
-            support_multi_env=True,
-            sde_support=False,
-            supported_action_spaces=None,
-        )
+        try:
+            super().__init__(
+                policy,
+                env,
+                learning_rate,
+                buffer_size=buffer_size,
+                learning_starts=learning_starts,
+                batch_size=batch_size or 0,
+                gamma=gamma,
+                train_freq=(1, "step"),
+                gradient_steps=-1,
+                # A switched-off M+ is not built: the plain buffer then (no second ring, no memory).
+                replay_buffer_class=replay_buffer_class  # type: ignore[arg-type]
+                or (DualSequenceReplayBuffer if use_positive_buffer else SequenceReplayBuffer),
+                replay_buffer_kwargs=replay_buffer_kwargs,
+                policy_kwargs=policy_kwargs,
+                stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log,
+                verbose=verbose,
+                device=device,
+                seed=seed,
+                support_multi_env=True,
+                sde_support=False,
+                supported_action_spaces=None,
+            )
+        except ValueError as error:
+            if "when working with dict observation space" not in str(error):
+                raise
+            # SB3's advice names a policy of its own: ours for Dict observations is MultiCamPolicy.
+            raise ValueError(
+                f"{policy} takes one Box observation; for a Dict observation space (cameras and "
+                f"vectors) use {type(self).__name__}('MultiCamPolicy', ...)"
+            ) from None
         action_space = getattr(self, "action_space", None)  # unset when load() builds without env
         if action_space is not None and not isinstance(action_space, spaces.Box):
             raise ValueError(
                 f"RAIF needs a continuous Box action space, got {action_space}; discrete action "
                 "spaces are not supported"
             )
+        if action_space is not None and len(action_space.shape) != 1:
+            raise ValueError(
+                f"RAIF needs a 1-D Box action space, got shape {action_space.shape}; wrap the env so "
+                "that its actions are one flat vector"
+            )
         if train_ratio <= 0:
             raise ValueError(f"train_ratio must be positive, got {train_ratio}")
+        for name, rate in (("success_discount", success_discount), ("failure_decay", failure_decay)):
+            if not 0.0 <= rate <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1] (Algorithm 1's rates), got {rate}")
+        if expert_data is not None and not isinstance(expert_data, (str, os.PathLike)):
+            raise TypeError(
+                f"expert_data must be a Minari dataset id or a path to one, got {type(expert_data).__name__}"
+            )
         self.actor_lr = actor_lr
         self.critic_lr = critic_lr
         self.sequence_length = sequence_length  # type: ignore[assignment]
@@ -234,6 +258,8 @@ class RAIF(OffPolicyAlgorithm):
             raise ValueError(f"max_nonfinite_updates must be >= 1, got {max_nonfinite_updates}")
         self.max_nonfinite_updates = int(max_nonfinite_updates)
         self._requested_batch_size = batch_size
+        #: the algorithm's name, kept in its saved files: load() refuses a file of another one
+        self.saved_by = type(self).__name__
         self._latent_state: RAIFState | None = None
         self.imagination_callback: ImaginationCallback | None = None
         self.self_revision_callback: SelfRevisionCallback | None = None
@@ -458,6 +484,14 @@ class RAIF(OffPolicyAlgorithm):
             counts["episodes"] += 1
             counts["successful"] += int(success)
             counts["steps"] += len(episode["actions"])
+        capacity = self.replay_buffer.buffer_size  # rows of env 0's ring, which holds the seed data
+        if counts["steps"] + counts["episodes"] > capacity:
+            warnings.warn(
+                f"the seed data {dataset} has {counts['steps'] + counts['episodes']} rows but the replay "
+                f"buffer keeps {capacity} per env: only its last {capacity} rows are kept "
+                "(raise buffer_size)",
+                stacklevel=2,
+            )
         if self.verbose >= 1:
             print(
                 f"expert data {dataset}: {counts['episodes']} episodes ({counts['successful']} successful), "
@@ -721,6 +755,15 @@ class RAIF(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    def _get_policy_from_name(self, policy_name: str) -> type[BasePolicy]:
+        """SB3's lookup of ``policy_aliases``, with the names it knows in the error."""
+        if policy_name not in self.policy_aliases:
+            raise ValueError(
+                f"Policy {policy_name!r} unknown to {type(self).__name__}: expected one of "
+                f"{sorted(self.policy_aliases)} (MultiCamPolicy for a Dict of cameras and vectors)"
+            )
+        return self.policy_aliases[policy_name]
+
     # ------------------------------------------------------------------ saving
     def save(
         self,
@@ -762,10 +805,11 @@ class RAIF(OffPolicyAlgorithm):
 
         :raises FileNotFoundError: no file at ``path`` (nor ``path.zip``)
         :raises ValueError: the file is not a complete model zip (see
-            :func:`~sb3_raif.common.atomic.check_model_zip`)
+            :func:`~sb3_raif.common.atomic.check_model_zip`), or another algorithm saved it
         """
         if not isinstance(path, io.BufferedIOBase):
             path = check_model_zip(path)
+            _check_saved_by(path, cls.__name__)
         return super().load(path, env, device, custom_objects, print_system_info, force_reset, **kwargs)
 
     def load_replay_buffer(
@@ -779,8 +823,14 @@ class RAIF(OffPolicyAlgorithm):
         :param path: the pickle file
         :param truncate_last_traj: close the episodes that were running when it was saved (the next
             step then starts new ones); ``False`` continues them
-        :raises ValueError: the file is truncated or not a pickled replay buffer
+        :raises FileNotFoundError: no file at ``path`` (nor ``path.pkl``)
+        :raises ValueError: the file is truncated or not a pickled replay buffer, or its buffer was
+            saved for other observation or action spaces or another number of envs
         """
+        if isinstance(path, (str, pathlib.Path)) and not any(
+            pathlib.Path(p).is_file() for p in (path, f"{path}.pkl")
+        ):
+            raise FileNotFoundError(f"no replay buffer file at {path} (nor {path}.pkl)")
         try:
             buffer = load_from_pkl(path, self.verbose)
         except (EOFError, pickle.UnpicklingError, ValueError, AttributeError, ImportError) as error:
@@ -790,6 +840,13 @@ class RAIF(OffPolicyAlgorithm):
             ) from error
         if not isinstance(buffer, SequenceReplayBuffer):
             raise TypeError(f"expected a pickled SequenceReplayBuffer at {path}, got {type(buffer).__name__}")
+        saved = (buffer.observation_space, buffer.action_space, buffer.n_envs)
+        if saved != (self.observation_space, self.action_space, self.n_envs):
+            raise ValueError(
+                f"the replay buffer at {path} holds observations {saved[0]}, actions {saved[1]} from "
+                f"{saved[2]} env(s); this model has {self.observation_space}, {self.action_space} and "
+                f"{self.n_envs} env(s)"
+            )
         if truncate_last_traj:
             buffer.truncate_last_trajectory()
         buffer.device = self.device
@@ -799,6 +856,29 @@ class RAIF(OffPolicyAlgorithm):
         for kept in (self.imagination_callback, self.self_revision_callback):
             if kept is not None:
                 kept.locals = {}
+
+
+#: the algorithms of this package, whose files name the one that saved them (``saved_by``)
+PACKAGE_ALGORITHMS = ("RAIF", "Dreamer", "DAIVPG", "HimstAIF")
+
+
+def _check_saved_by(path: pathlib.Path, loader: str) -> None:
+    """Refuse a model file that another algorithm saved, naming it, before SB3 builds from it (a
+    SAC or PPO file would fail deep inside the constructor, a DAIVPG file would load as a RAIF)."""
+    with zipfile.ZipFile(path) as archive:
+        data = json.loads(archive.read("data"))
+    saved_by = data.get("saved_by")
+    policy = data.get("policy_class")
+    module = policy.get("__module__", "") if isinstance(policy, dict) else ""
+    if saved_by is None and module and not module.startswith("sb3_raif."):
+        raise ValueError(
+            f"{path} was saved by another algorithm (its policy comes from {module}): load it with "
+            f"that algorithm's load(), not {loader}.load()"
+        )
+    if saved_by in PACKAGE_ALGORITHMS and loader in PACKAGE_ALGORITHMS and saved_by != loader:
+        raise ValueError(
+            f"{path} was saved by {saved_by}: load it with {saved_by}.load(), not {loader}.load()"
+        )
 
 
 def _find_callback(callback: BaseCallback, cls: type) -> Any:

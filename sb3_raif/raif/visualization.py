@@ -130,7 +130,10 @@ def preferred_images(
         raise ValueError(f"mode must be one of {PREFERENCE_MODES}, got {mode!r}")
     crspp = policy.crspp
     if crspp is None:
-        raise ValueError("preferred images need the CRSPP model: this RAIF was built with use_crspp=False")
+        raise ValueError(
+            "preferred images need the CRSPP model: this model was built without it "
+            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
+        )
     render = preference_decoder(policy, decoder)
     world_model = policy.world_model
     policy.set_training_mode(False)
@@ -209,7 +212,8 @@ def preference_alignment(
     crspp = policy.crspp
     if crspp is None:
         raise ValueError(
-            "preference alignment needs the CRSPP model: this RAIF was built with use_crspp=False"
+            "preference alignment needs the CRSPP model: this model was built without it "
+            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
         )
     world_model = policy.world_model
     policy.set_training_mode(False)

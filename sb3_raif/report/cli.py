@@ -77,6 +77,14 @@ def main(argv: list[str] | None = None) -> int:
     if all(zoo):
         from sb3_raif.zoo.report import write_report
 
+        if args.label:
+            print(
+                "error: --label names groups of run directories and episode CSVs; the runs of rl-zoo3 "
+                "folders are grouped by agent (--agents picks them)",
+                file=sys.stderr,
+            )
+            return 2
+
         try:
             agents = None if args.agents is None else [a.strip() for a in args.agents.split(",") if a.strip()]
             write_report(args.inputs, args.out, args.window, args.include_unfinished, args.until_step, agents)

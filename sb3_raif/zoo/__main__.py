@@ -108,7 +108,11 @@ def main(argv: list[str] | None = None) -> None:
     if not argv or argv[0] not in ("train", "enjoy"):
         print(USAGE, file=sys.stderr)
         raise SystemExit(2)
-    command, args = argv[0], with_defaults(argv[0], argv[1:])
+    try:
+        command, args = argv[0], with_defaults(argv[0], argv[1:])
+    except FileNotFoundError as error:  # no hyperparameter file for --algo
+        print(f"error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None
     register_algos()
     import sb3_raif  # noqa: F401  (the env ids, before rl-zoo3 checks --env)
 

@@ -388,7 +388,7 @@ def write_report(
         ``ppo-state``, ...); ``None``: all
     :raises FileNotFoundError: no rl-zoo3 run with Monitor logs under ``log_folder``
     :raises ValueError: the same run (agent, env, seed) in two of the folders; an agent of
-        ``agents`` with no run there
+        ``agents`` with no run there; no episode ended by ``until_step``
     :return: the summary (as written to ``summary.json``)
     """
     folders = [log_folder] if isinstance(log_folder, (str, Path)) else list(log_folder)
@@ -413,9 +413,16 @@ def write_report(
             f"no finished run under {log_folder} ({len(unfinished)} still running or interrupted; "
             "include_unfinished=True / --include-unfinished reports them)"
         )
+    if until_step is not None and until_step < 1:
+        raise ValueError(f"until_step must be a positive number of env steps, got {until_step}")
+    summary = summarize_runs(runs, window, until_step)
+    if not summary:
+        raise ValueError(
+            f"no episode of any run under {log_folder} had ended by env step {until_step:,}: nothing to "
+            "report (a later --until-step, or none)"
+        )
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    summary = summarize_runs(runs, window, until_step)
     table = format_table2(summary, load_paper_table(), window)
     if until_step is not None:
         table += (
