@@ -70,11 +70,15 @@ def state_env_id(env_id: str) -> str:
     :raises ValueError: the id is not registered (the message lists the ``sb3_raif`` state ids)
     """
     if env_id not in gym.registry:
+        import difflib
+
         from sb3_raif.envs import state_env_ids
 
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
+        hint = f"did you mean {', '.join(close)}? " if close else ""
         raise ValueError(
-            f"unknown environment id {env_id!r}; the sb3_raif state twins are: {', '.join(state_env_ids())} "
-            f"(pixel ids such as sb3_raif/PixelMountainCar-v0 map to their twin)"
+            f"unknown environment id {env_id!r}; {hint}the sb3_raif state twins are: "
+            f"{', '.join(state_env_ids())} (pixel ids such as sb3_raif/PixelMountainCar-v0 map to their twin)"
         )
     if env_id.startswith("sb3_raif/") and not env_id.endswith("-State-v0"):
         base, _, version = env_id.rpartition("-")

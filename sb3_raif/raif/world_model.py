@@ -90,8 +90,8 @@ def _is_image_box(space: spaces.Space) -> bool:
 def _check_image_box(key: str, space: spaces.Box) -> tuple[int, int, int]:
     if space.dtype != np.uint8:
         raise ValueError(
-            f"Image observation {key!r} must be uint8 (values 0..255) with shape (C, H, W), got "
-            f"dtype {space.dtype}"
+            f"Image observation {key!r} must be uint8 (values 0..255), got dtype {space.dtype}: an env "
+            "gives H x W x C uint8 images, which SB3's VecTransposeImage turns into (C, H, W)"
         )
     c, h, w = (int(d) for d in space.shape)
     if c > 16 and w <= 16:
@@ -116,8 +116,8 @@ def observation_shapes_from_space(space: spaces.Space) -> dict[str, tuple[int, .
     :raises ValueError: for any other space, with what is expected.
     """
     expected = (
-        "expected a Box image (C, H, W) uint8, a 1-d Box vector, or a Dict of those "
-        "(cameras as (C, H, W) uint8, vectors as 1-d Box)"
+        "expected a Box image (an env's H x W x C uint8, which SB3 transposes to C x H x W), a 1-d "
+        "Box vector, or a Dict of those (cameras as H x W x C uint8, vectors as 1-d Box)"
     )
     if isinstance(space, spaces.Dict):
         if len(space.spaces) == 0:
