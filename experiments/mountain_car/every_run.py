@@ -24,7 +24,9 @@ BUDGET = 10_000
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
 #: (row label, log folders under :data:`RESULTS`); a seed found in two folders of one row is two runs.
-#: Every row below the first two changes one thing of the earlier defaults.
+#: Rows 3-4 change the protocol's setting (row 1: the authors' five choices as defaults) in two things,
+#: 8-sequence batches and acting on the posterior's mode; each row after them overrides the earlier
+#: defaults (row 2).
 SETTINGS: list[tuple[str, tuple[str, ...]]] = [
     ("the authors' 16 x 64 with their five choices (the protocol; raif.yml's before)", ("protocol",)),
     (
@@ -100,8 +102,9 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"Every R-AIF run on {ENV_ID} at {BUDGET:,} env steps: the first env step with a 100-episode\n"
         "success rate of 0.9, or never (the rate over the last 100 episodes by then). Two runs of one\n"
-        "seed in a cell are in the order of their folders. The rows below the first two change the earlier\n"
-        "defaults. Made by `experiments/mountain_car/every_run.py`.\n"
+        "seed in a cell are in the order of their folders. Rows 3-4 change the protocol's setting (row 1)\n"
+        "in two things, 8-sequence batches and acting on the posterior's mode; each row after them\n"
+        "overrides the earlier defaults (row 2). Made by `experiments/mountain_car/every_run.py`.\n"
     )
     print(table(args.results))
 

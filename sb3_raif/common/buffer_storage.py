@@ -272,7 +272,9 @@ def lazy_zeros(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
     nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
     if nbytes < _LAZY_MIN_BYTES:
         return np.zeros(shape, dtype=dtype)
-    pages = mmap.mmap(-1, nbytes)  # unmapped when the last array viewing it is freed
+    # Private (copy-on-write in a forked process, as malloc's memory); the default is shared.
+    private = {"flags": mmap.MAP_PRIVATE} if hasattr(mmap, "MAP_PRIVATE") else {}
+    pages = mmap.mmap(-1, nbytes, **private)  # unmapped when the last array viewing it is freed
     if hasattr(mmap, "MADV_HUGEPAGE"):  # as numpy asks for its own large arrays on Linux
         pages.madvise(mmap.MADV_HUGEPAGE)
     return np.frombuffer(pages, dtype=dtype).reshape(shape)

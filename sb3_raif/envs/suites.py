@@ -38,12 +38,12 @@ class Suite:
     :param reward_floor: the return of an episode that never succeeds (Minari's ``ref_min_score``)
     :param rs_offset: the per-step reward offset of relative stability (the authors' code), or None
     :param expert: the default expert that records seed data: ``"ppo"``/``"sac"`` (an SB3 model trained
-        on the state twin), ``"scripted"`` (Meta-World's policies, Fetch's in ``envs/fetch.py``) or
-        None (no expert defined)
+        on the state twin), ``"scripted"`` (Meta-World's policies, Fetch's in ``envs/fetch.py``,
+        robosuite's in ``envs/robosuite.py``) or None (no expert defined)
     :param seed_steps: expert steps recorded as seed data (about, whole episodes)
     :param paper_steps: env steps per run in the paper's Table 2, or None (not in the paper)
     :param task_experts: ``(task, expert)`` pairs where a task's seed-data expert differs from
-        ``expert`` (robosuite Lift has a scripted one; Door keeps SAC)
+        ``expert`` (no suite uses it now: robosuite's Door and Lift are both scripted)
     """
 
     key: str
