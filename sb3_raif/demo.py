@@ -32,7 +32,7 @@ PIXEL_ID = "sb3_raif/PixelMountainCar-v0"
 STATE_ID = "sb3_raif/PixelMountainCar-State-v0"
 DATASET_ID = "sb3_raif/mountain-car-expert-v0"
 #: The budget within which every seed of the robustness protocol met a 100-episode success rate of
-#: 0.9 on both compute paths (docs/notes/robustness.md; at 10,000 env steps 3 of 4 per path did).
+#: 0.9 on both compute paths (docs/notes/robustness.md: 13 of 13 runs; at 10,000 env steps 7 of 13).
 #: docs/speed.md and the README say how long it takes.
 DEFAULT_STEPS = 12_500
 #: the keys of a raif.yml block that are RAIF constructor arguments

@@ -27,8 +27,10 @@ def test_cpu_label_names_what_a_run_recorded():
     assert cpu_label(zen3) == "AMD EPYC (family 25 model 1, AVX2)"
     zen4 = dict(cpu_model="AMD EPYC", cpu_family_model="25/17", cpu_isa="AVX512", cpu_bf16=True)
     assert cpu_label(zen4) == "AMD EPYC (family 25 model 17, AVX512, native bf16)"
-    # a run recorded before the family and the ISA were: its model name as it was
-    assert cpu_label(dict(cpu_model="AMD EPYC", cpu_bf16=True)) == "AMD EPYC"
+    # a run recorded before the family and the ISA were: its model name and its bf16 flag
+    assert cpu_label(dict(cpu_model="AMD EPYC", cpu_bf16=True)) == "AMD EPYC (native bf16)"
+    assert cpu_label(dict(cpu_model="AMD EPYC", cpu_bf16=False)) == "AMD EPYC (no native bf16)"
+    assert cpu_label(dict(cpu_model="AMD EPYC")) == "AMD EPYC"
     assert cpu_label({}) == "unknown CPU"
 
 

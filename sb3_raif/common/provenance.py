@@ -59,7 +59,8 @@ def _cpu_family_model() -> str | None:
 
 def cpu_label(info: dict[str, Any]) -> str:
     """A CPU as results name it, from :func:`machine`'s record (or an older run's, which has only
-    some of the keys): ``"AMD EPYC (family 25 model 1, AVX2)"``, ``"... AVX512, native bf16)"``."""
+    some of the keys): ``"AMD EPYC (family 25 model 1, AVX2)"``, ``"... AVX512, native bf16)"``, an
+    older record ``"AMD EPYC (no native bf16)"``."""
     name = str(info.get("cpu_model") or "unknown CPU")
     details = []
     if info.get("cpu_family_model"):
@@ -67,8 +68,11 @@ def cpu_label(info: dict[str, Any]) -> str:
         details.append(f"family {family} model {model}")
     if info.get("cpu_isa"):
         details.append(str(info["cpu_isa"]))
-    if info.get("cpu_bf16") and details:
+    if info.get("cpu_bf16"):
         details.append("native bf16")
+    elif info.get("cpu_bf16") is False and not info.get("cpu_isa"):
+        # an older record's one word on the vector unit: it tells its CPUs apart in a table
+        details.append("no native bf16")
     return f"{name} ({', '.join(details)})" if details else name
 
 
