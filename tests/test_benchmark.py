@@ -276,6 +276,17 @@ def test_state_twin_rows_are_the_upper_bound_not_the_best_cell():
     assert any("not comparable with the pixel rows" in line for line in lines)
 
 
+def test_a_task_beyond_the_papers_table_is_headed_by_its_env_id_once():
+    row = {"acr_mean": -417.6, "acr_std": 0.0, "rs_mean": 0.83, "rs_std": 0.0, "sr_mean": 0.26, "sr_std": 0.0,
+           "env_steps": 9_920, "seeds": 1, "first_step_sr_0.9": None, "sr_0.9_seeds": 0}  # fmt: skip
+    paper = load_paper_table()
+    beyond = "sb3_raif/MetaWorld-button-press-wall-v0"
+    assert beyond not in paper["results"]
+    lines = format_table2({beyond: {"raif": row}, "sb3_raif/MetaWorld-reach-v0": {"raif": row}}, paper)
+    headings = [line for line in lines.splitlines() if line.startswith("### ")]
+    assert headings == [f"### `{beyond}`", "### M Reach (`sb3_raif/MetaWorld-reach-v0`)"]
+
+
 def test_first_step_reaching_needs_a_full_window():
     success = np.array([0] * 50 + [1] * 150, bool)
     episodes = {"success": success, "env_steps": np.arange(1, 201) * 10}

@@ -205,8 +205,8 @@ def format_table2(summary: Mapping[str, Mapping[str, dict]], paper: dict[str, An
     lines = []
     for env_id, rows in summary.items():
         suite = suite_of(env_id)
-        title = paper["results"].get(env_id, {}).get("task") or env_id
-        lines += [f"### {title} (`{env_id}`)", ""]
+        task = paper["results"].get(env_id, {}).get("task")
+        lines += [f"### {task} (`{env_id}`)" if task else f"### `{env_id}`", ""]
         lines += [
             "| agent | ACR | R-S | SR | env steps | seeds | first step SR >= 0.9 | minutes per seed |",
             "|---|---|---|---|---|---|---|---|",
