@@ -25,8 +25,8 @@ ENV_ID = "sb3_raif/PixelMountainCar-v0"
 
 #: (row label, log folders under :data:`RESULTS`); a seed found in two folders of one row is two runs.
 #: Rows 3-4 change the protocol's setting (row 1: the authors' five choices as defaults) in two things,
-#: 8-sequence batches and acting on the posterior's mode; each row after them overrides the earlier
-#: defaults (row 2).
+#: 8-sequence batches and acting on the posterior's mode, and row 5 is row 3 with the five earlier
+#: choices; each row after them overrides the earlier defaults (row 2).
 SETTINGS: list[tuple[str, tuple[str, ...]]] = [
     ("the authors' 16 x 64 with their five choices (the protocol; raif.yml's before)", ("protocol",)),
     (
@@ -39,6 +39,7 @@ SETTINGS: list[tuple[str, tuple[str, ...]]] = [
         ("b8_mode",),
     ),
     ("the same on the float32 path (`precision='float32'`)", ("b8_mode_f32",)),
+    ("raif.yml's setting with the five earlier choices", ("b8_mode_earlier",)),
     ("acting on the posterior's mode (`acting_latent='mode'`)", ("acting_mode",)),
     ("train ratio 128 (`train_ratio: 128`)", ("ratio128",)),
     ("train ratio 128, acting on the posterior's mode", ("ratio128_mode",)),
@@ -103,8 +104,9 @@ def main(argv: list[str] | None = None) -> None:
         f"Every R-AIF run on {ENV_ID} at {BUDGET:,} env steps: the first env step with a 100-episode\n"
         "success rate of 0.9, or never (the rate over the last 100 episodes by then). Two runs of one\n"
         "seed in a cell are in the order of their folders. Rows 3-4 change the protocol's setting (row 1)\n"
-        "in two things, 8-sequence batches and acting on the posterior's mode; each row after them\n"
-        "overrides the earlier defaults (row 2). Made by `experiments/mountain_car/every_run.py`.\n"
+        "in two things, 8-sequence batches and acting on the posterior's mode, and row 5 is row 3 with\n"
+        "the five earlier choices; each row after them overrides the earlier defaults (row 2). Made by\n"
+        "`experiments/mountain_car/every_run.py`.\n"
     )
     print(table(args.results))
 
