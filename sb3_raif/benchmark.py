@@ -192,22 +192,20 @@ def _check_runs(algos: list[str], envs: list[str], seeds: int) -> None:
     block in the algorithm's hyperparameter file, at least one seed.
 
     :raises ValueError: naming the env id or the missing block and what there is instead
+    :raises FileNotFoundError: an algorithm without a hyperparameter file
     """
-    import difflib
-
     import gymnasium as gym
-    import yaml
 
-    from sb3_raif.zoo import hyperparams_file
+    from sb3_raif.envs import close_env_ids
+    from sb3_raif.hyperparams import hyperparams_blocks, hyperparams_file
 
     if not algos or not envs:
         raise ValueError("--algos and --envs each need at least one name")
     if seeds < 1:
         raise ValueError(f"--seeds must be >= 1 (seeds 0 .. N-1), got {seeds}")
-    registered = list(gym.registry)
     for env_id in envs:
         if env_id not in gym.registry:
-            close = difflib.get_close_matches(env_id, registered, n=3, cutoff=0.6)
+            close = close_env_ids(env_id)
             hint = (
                 f"; did you mean {', '.join(close)}?"
                 if close
@@ -216,8 +214,7 @@ def _check_runs(algos: list[str], envs: list[str], seeds: int) -> None:
             raise ValueError(f"unknown env id {env_id!r}{hint}")
     for algo in algos:
         path = hyperparams_file(algo)
-        with open(path) as handle:
-            blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
+        blocks = hyperparams_blocks(path)
         for env_id in envs:
             if env_id not in blocks:
                 raise ValueError(
@@ -246,12 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     algos = [a for a in args.algos.split(",") if a]
     envs = [e for e in args.envs.split(",") if e]
     import sb3_raif  # noqa: F401
-    from sb3_raif.zoo import hyperparams_file
 
     try:
-        for algo in algos:
-            hyperparams_file(algo)
-        _check_runs(algos, envs, args.seeds)
+        _check_runs(algos, envs, args.seeds)  # each algorithm's hyperparameter file among its checks
         hyperparams = _parse_hyperparams(args.hyperparams, algos)
     except (FileNotFoundError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)

@@ -34,12 +34,17 @@ def hyperparams_file(algo: str) -> Path:
     )
 
 
-def hyperparams_block(conf_file: str | Path, env_id: str) -> dict:
-    """The block of ``env_id`` in an rl-zoo3 hyperparameter file (else its ``default`` block, or {})."""
+def hyperparams_blocks(conf_file: str | Path) -> dict:
+    """Every block of an rl-zoo3 hyperparameter file, by env id (``default`` among them if it has one)."""
     import yaml
 
     with open(conf_file) as handle:
-        blocks = yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
+        return yaml.load(handle, Loader=yaml.UnsafeLoader) or {}
+
+
+def hyperparams_block(conf_file: str | Path, env_id: str) -> dict:
+    """The block of ``env_id`` in an rl-zoo3 hyperparameter file (else its ``default`` block, or {})."""
+    blocks = hyperparams_blocks(conf_file)
     return dict(blocks.get(env_id, blocks.get("default", {})) or {})
 
 

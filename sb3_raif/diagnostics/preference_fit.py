@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_raif.raif.preference import require_crspp
+
 __all__ = ["fit_preferences"]
 
 
@@ -51,12 +53,7 @@ def fit_preferences(
     :raises ValueError: no CRSPP, no seed data, or ``updates < 1``
     """
     policy = model.policy
-    crspp = policy.crspp
-    if crspp is None:
-        raise ValueError(
-            "fit_preferences needs the CRSPP model: this model was built without it "
-            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
-        )
+    crspp = require_crspp(policy, "fit_preferences needs")
     if updates < 1:
         raise ValueError(f"updates must be >= 1, got {updates}")
     buffer = model.replay_buffer

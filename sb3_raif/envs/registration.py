@@ -14,6 +14,7 @@ __all__ = [
     "FETCH_TASKS",
     "METAWORLD_TASKS",
     "ROBOSUITE_TASKS",
+    "close_env_ids",
     "pixel_env_ids",
     "register_envs",
     "state_env_ids",
@@ -23,6 +24,14 @@ __all__ = [
 METAWORLD_TASKS = SUITES["metaworld"].tasks
 ROBOSUITE_TASKS = SUITES["robosuite"].tasks
 FETCH_TASKS = SUITES["fetch"].tasks
+
+
+def close_env_ids(env_id: str) -> list[str]:
+    """Up to three registered env ids that look like ``env_id``, best first: the "did you mean" of
+    an unknown id's error."""
+    import difflib
+
+    return difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
 
 
 def register_envs() -> None:

@@ -70,11 +70,9 @@ def state_env_id(env_id: str) -> str:
     :raises ValueError: the id is not registered (the message lists the ``sb3_raif`` state ids)
     """
     if env_id not in gym.registry:
-        import difflib
+        from sb3_raif.envs import close_env_ids, state_env_ids
 
-        from sb3_raif.envs import state_env_ids
-
-        close = difflib.get_close_matches(env_id, list(gym.registry), n=3, cutoff=0.6)
+        close = close_env_ids(env_id)
         hint = f"did you mean {', '.join(close)}? " if close else ""
         raise ValueError(
             f"unknown environment id {env_id!r}; {hint}the sb3_raif state twins are: "

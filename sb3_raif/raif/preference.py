@@ -48,9 +48,24 @@ __all__ = [
     "class_agreement",
     "cosine_to_target",
     "expected_cosine_to_sample",
+    "require_crspp",
 ]
 
 State = dict[str, torch.Tensor]
+
+
+def require_crspp(policy: nn.Module, who_needs: str) -> CRSPP:
+    """``policy.crspp``, or a ValueError for a model built without it.
+
+    :param who_needs: what needs it, with its verb: ``"preferred images need"``
+    """
+    crspp = getattr(policy, "crspp", None)
+    if crspp is None:
+        raise ValueError(
+            f"{who_needs} the CRSPP model: this model was built without it "
+            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
+        )
+    return crspp
 
 
 def balanced_kl_per_step(

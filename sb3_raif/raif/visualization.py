@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_raif.raif.preference import class_agreement, cosine_to_target
+from sb3_raif.raif.preference import class_agreement, cosine_to_target, require_crspp
 
 PREFERENCE_MODES = ("posterior", "ahead", "open_loop")
 
@@ -128,12 +128,7 @@ def preferred_images(
     """
     if mode not in PREFERENCE_MODES:
         raise ValueError(f"mode must be one of {PREFERENCE_MODES}, got {mode!r}")
-    crspp = policy.crspp
-    if crspp is None:
-        raise ValueError(
-            "preferred images need the CRSPP model: this model was built without it "
-            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
-        )
+    crspp = require_crspp(policy, "preferred images need")
     render = preference_decoder(policy, decoder)
     world_model = policy.world_model
     policy.set_training_mode(False)
@@ -209,12 +204,7 @@ def preference_alignment(
         decoder, ``preference_decoder_mse`` (CRSPP posterior through it), all over pixels in
         ``[0, 1]`` and all cameras
     """
-    crspp = policy.crspp
-    if crspp is None:
-        raise ValueError(
-            "preference alignment needs the CRSPP model: this model was built without it "
-            "(use_crspp=False, as Dreamer, DAIVPG and HimstAIF are)"
-        )
+    crspp = require_crspp(policy, "preference alignment needs")
     world_model = policy.world_model
     policy.set_training_mode(False)
     inputs = world_model.preprocess(obs)
