@@ -1,5 +1,6 @@
 """``python -m sb3_raif.report objective MODEL ENV --buffer PKL``: the terms of a saved agent's G and
-its heads' fit (:mod:`sb3_raif.diagnostics.objective_terms`)."""
+its heads' fit (:mod:`sb3_raif.diagnostics.objective_terms`); for DAIVPG and HimstAIF, their value
+G(s, a) beside its replayed costs and their policy beside G (:mod:`sb3_raif.diagnostics.efe_fit`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import numpy as np
 
 from sb3_raif.report.saved_model import on_saved_model
 
-__all__ = ["format_head_fit", "format_objective_terms", "objective_main"]
+__all__ = ["format_efe_fit", "format_head_fit", "format_objective_terms", "objective_main"]
 
 
 def _corr_cell(corr: float) -> str:
@@ -62,15 +63,44 @@ def format_head_fit(fit: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines) + "\n\n" + tail
 
 
+def format_efe_fit(fit: dict[str, dict[str, float]], batch_shape: tuple[int, int], batches: int) -> str:
+    """Markdown of :func:`~sb3_raif.diagnostics.efe_fit.efe_fit`'s statistics (``batch_shape``:
+    the ``(B, T)`` of the replayed batches)."""
+    value, cost, action, policy = fit["value"], fit["cost"], fit["action"], fit["policy"]
+    lines = [
+        f"{int(value['transitions'])} replayed transitions ({batches} batches of {batch_shape[0]} x "
+        f"{batch_shape[1]}); step cost {cost['mean']:+.4g} +- {cost['std']:.3g} (reward "
+        f"{cost['reward_mean']:+.4g}, epistemic value {cost['epistemic_mean']:.4g} +- "
+        f"{cost['epistemic_std']:.3g}).",
+        "",
+        "| G(s, a) of the replayed actions | mean | std | RMSE | corr |",
+        "|---|---|---|---|---|",
+        f"| G | {value['mean']:+.4g} | {value['std']:.3g} | | |",
+        f"| the window's discounted cost-to-go | {value['return_mean']:+.4g} | {value['return_std']:.3g} "
+        f"| {value['rmse']:.3g} | {_corr_cell(value['corr'])} |",
+        f"| the one-step TD target | {value['target_mean']:+.4g} | | {value['td_rmse']:.3g} "
+        f"| {_corr_cell(value['td_corr'])} |",
+        "",
+        f"G over uniform actions at one state: std {action['over_actions_std']:.3g}; over states: std "
+        f"{action['over_states_std']:.3g} (ratio {action['ratio']:.3g}).",
+        f"The policy's mode: G {policy['mode_minus_uniform']:+.3g} against the uniform actions' mean, "
+        f"{policy['mode_minus_replayed']:+.3g} against the replayed action; a share "
+        f"{policy['lower_share']:.2f} of uniform actions has a lower G (0: the lowest there is; 0.5: "
+        f"a random action's); actor std {policy['actor_std']:.3g}.",
+    ]
+    return "\n".join(lines)
+
+
 def objective_main(argv: list[str]) -> int:
     """``python -m sb3_raif.report objective MODEL ENV --buffer PKL``."""
     parser = argparse.ArgumentParser(
         prog="python -m sb3_raif.report objective",
         description="Each term of G (reward, CRSPP similarity, -IG; eq. 7) over imagined rollouts of "
         "a saved agent's replay buffer, beside the return scale its advantages are divided by, and "
-        "how close the reward head, continue head and critic are to their targets.",
+        "how close the reward head, continue head and critic are to their targets. For DAIVPG and "
+        "HimstAIF: their value G(s, a) beside the replayed costs and how their policy follows it.",
     )
-    parser.add_argument("model", help="a saved RAIF or Dreamer .zip")
+    parser.add_argument("model", help="a saved RAIF, Dreamer, DAIVPG or HimstAIF .zip")
     parser.add_argument("env", help="gymnasium env id with the model's observation space")
     parser.add_argument(
         "--buffer", required=True,
@@ -81,16 +111,24 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the batch sampling and rollouts (0)")
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
+    from sb3_raif.daivpg.policies import EFEPolicy
+    from sb3_raif.diagnostics.efe_fit import efe_fit
     from sb3_raif.diagnostics.objective_terms import replay_diagnostics
 
     def diagnose(model, _env):
         model.load_replay_buffer(args.buffer)
+        if isinstance(model.policy, EFEPolicy):
+            fit = efe_fit(model, args.batches, seed=args.seed)
+            return format_efe_fit(fit, (model.batch_size, model.sequence_length), args.batches)
         model.set_random_seed(args.seed)
         return replay_diagnostics(model, args.batches)
 
     ok, result = on_saved_model(args.model, args.env, args.device, diagnose)
     if not ok:
         return 2
+    if isinstance(result, str):
+        print(result)
+        return 0
     stats, fit = result
     print(format_objective_terms(stats))
     print()
