@@ -5,6 +5,7 @@ import ast
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sb3_raif import RAIF
@@ -41,7 +42,14 @@ def _table_rows(text: str) -> list[list[str]]:
 
 
 def test_there_are_scripts_and_none_touches_a_private_name():
-    assert {p.stem for p in SCRIPTS} >= {"every_run", "critic_fit", "plateau", "actor_std", "latent_draw"}
+    assert {p.stem for p in SCRIPTS} >= {
+        "every_run",
+        "critic_fit",
+        "plateau",
+        "actor_std",
+        "latent_draw",
+        "goal_position",
+    }
     assert [hit for path in SCRIPTS for hit in _private_names(path)] == []
 
 
@@ -114,3 +122,29 @@ def test_critic_fit_trains_fresh_critics_on_replayed_returns(small_agent, capsys
         for cell in row[2:]:
             _mean, rmse, corr = (float(x) for x in cell.split(" / "))
             assert rmse >= 0.0 and -1.0 <= corr <= 1.0
+
+
+def test_goal_index_finds_the_car_where_the_last_frame_has_it(load_script):
+    goal_position = load_script(_script("goal_position"))
+    T, H, W = 8, 16, 16
+    frames = np.full((T, H, W, 3), 20, np.uint8)
+    for t in range(T):  # a 2 x 2 white car driving right along row 10, at the right edge at the end
+        frames[t, 10:12, 2 * t : 2 * t + 2] = 255
+    at_goal = np.repeat(frames[-1:], T, axis=0)
+    index = goal_position.goal_index(frames, at_goal, steps=T // 2)
+    assert index == {"goal": pytest.approx(1.0), "frames": 0.0, "elsewhere": 0.0, "pixels": 4.0}
+    faint = (0.5 * at_goal + 0.5 * 20).astype(np.uint8)
+    assert goal_position.goal_index(frames, faint, T // 2)["goal"] == pytest.approx(0.5, abs=0.01)
+    empty = np.full_like(frames, 20)
+    assert goal_position.goal_index(frames, empty, T // 2)["goal"] == 0.0
+    mirrored = at_goal[:, :, ::-1]
+    assert goal_position.goal_index(frames, mirrored, T // 2)["elsewhere"] == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="no car to look for"):
+        goal_position.goal_index(empty, empty, T // 2)
+
+
+def test_goal_position_reads_saved_agents(small_agent, capsys, load_script):
+    load_script(_script("goal_position")).main([small_agent[0]], resets=1)
+    (row,) = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
+    solved = int(row[1].split()[0])
+    assert row[1].endswith("of 1") and (solved == 0 or 0.0 <= float(row[2]) <= 1.0)
