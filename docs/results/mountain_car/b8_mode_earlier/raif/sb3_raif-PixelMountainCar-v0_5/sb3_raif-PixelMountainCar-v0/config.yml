@@ -11,7 +11,7 @@
     - info_keywords: !!python/tuple
       - is_success
       - episode_success
-      override_existing: true
+      override_existing: false
   - - n_timesteps
     - 1000000.0
   - - policy

@@ -22,7 +22,7 @@
         info_keywords: !!python/tuple
         - is_success
         - episode_success
-        override_existing: true
+        override_existing: false
       preset_kwargs:
         crspp_initial: own
         ig_mean_act: identity
@@ -35,7 +35,7 @@
   - - n_eval_envs
     - 1
   - - n_timesteps
-    - 10000
+    - 12500
   - - save_freq
     - -1
   - - seed
