@@ -82,7 +82,6 @@ def _batch(policy: EFEPolicy, samples: SequenceSamples, actions: int) -> dict[st
     uniform = th.rand((actions, *dist.mode().shape), device=feat.device, dtype=feat.dtype) * 2 - 1
     g_uniform = behavior.efe(feat.unsqueeze(0).expand(actions, *feat.shape), uniform)
     g_mode = behavior.efe(feat, dist.mode())
-    g_replayed = behavior.efe(feat[:, :-1], samples.action[:, 1:].to(feat.dtype))
     keep = valid.flatten() > 0
     return {
         "value": value.flatten()[keep],
@@ -95,7 +94,7 @@ def _batch(policy: EFEPolicy, samples: SequenceSamples, actions: int) -> dict[st
         "uniform_mean": g_uniform.mean(0).flatten(),
         "mode": g_mode.flatten(),
         "lower_share": lower_share(g_uniform, g_mode).flatten(),
-        "mode_minus_replayed": (g_mode[:, :-1] - g_replayed).flatten()[keep],
+        "mode_minus_replayed": (g_mode[:, :-1] - value).flatten()[keep],
         "actor_std": dist.std.mean(-1).flatten(),
     }
 
