@@ -27,6 +27,7 @@ import torch as th
 from sb3_raif.common.buffers import SequenceSamples
 from sb3_raif.daivpg.efe import epistemic_value, step_cost
 from sb3_raif.daivpg.policies import EFEPolicy
+from sb3_raif.diagnostics.objective_terms import require_replay_windows
 
 __all__ = ["efe_fit", "lower_share", "window_returns"]
 
@@ -141,13 +142,8 @@ def efe_fit(model: Any, batches: int = 8, actions: int = 16, seed: int = 0) -> d
         )
     if batches < 1 or actions < 2:
         raise ValueError(f"batches must be >= 1 and actions >= 2, got batches={batches}, actions={actions}")
+    require_replay_windows(model, "efe_fit")
     buffer = model.replay_buffer
-    if buffer is None or buffer.n_valid_windows(model.sequence_length) == 0:
-        raise ValueError(
-            f"efe_fit needs a replay buffer with windows of {model.sequence_length} steps: load one with "
-            "model.load_replay_buffer(path) (the benchmark's checkpoints keep "
-            "rl_model_replay_buffer_<steps>_steps.pkl)"
-        )
     rng = np.random.default_rng(seed)
     was_training = policy.training
     policy.set_training_mode(False)

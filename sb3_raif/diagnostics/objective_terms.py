@@ -23,7 +23,14 @@ import torch as th
 
 from sb3_raif.raif.world_model import detach_states, flatten_states
 
-__all__ = ["Rollout", "head_fit", "objective_terms", "replay_diagnostics", "rollout_terms"]
+__all__ = [
+    "Rollout",
+    "head_fit",
+    "objective_terms",
+    "replay_diagnostics",
+    "require_replay_windows",
+    "rollout_terms",
+]
 
 
 class Rollout(NamedTuple):
@@ -85,18 +92,24 @@ def rollout_terms(model: Any, update: int) -> Rollout:
     return Rollout(terms, traj["objective"].detach(), metrics["behavior/return_scale"], heads, traj)
 
 
+def require_replay_windows(model: Any, who: str) -> None:
+    """Raise ``ValueError`` (``who`` needs ...) unless ``model``'s replay buffer holds a window of
+    ``sequence_length`` rows."""
+    buffer = model.replay_buffer
+    if buffer is None or buffer.n_valid_windows(model.sequence_length) == 0:
+        raise ValueError(
+            f"{who} needs a replay buffer with windows of {model.sequence_length} steps: "
+            "load one with model.load_replay_buffer(path) (the benchmark's checkpoints keep "
+            "rl_model_replay_buffer_<steps>_steps.pkl)"
+        )
+
+
 def _replay(model: Any, batches: int) -> tuple[dict[str, th.Tensor], list[float], dict[str, th.Tensor]]:
     """Replay ``batches`` batches without optimiser steps: the terms of G and G ``(H, N * batches)``,
     the return scales and the heads' predictions and targets; the model is left as it was."""
     if batches < 1:
         raise ValueError(f"batches must be >= 1, got {batches}")
-    buffer = model.replay_buffer
-    if buffer is None or buffer.n_valid_windows(model.sequence_length) == 0:
-        raise ValueError(
-            f"replaying G needs a replay buffer with windows of {model.sequence_length} steps: "
-            "load one with model.load_replay_buffer(path) (the benchmark's checkpoints keep "
-            "rl_model_replay_buffer_<steps>_steps.pkl)"
-        )
+    require_replay_windows(model, "replaying G")
     policy = model.policy
     normalizer = policy.behavior.return_normalizer
     normalizer_state = {k: v.clone() for k, v in normalizer.state_dict().items()}
