@@ -1,4 +1,4 @@
-"""``sb3_raif.diagnostics.efe_fit``: the window's cost-to-go and the policy's rank by hand, and on a
+"""``sb3_raif.daivpg.efe_fit``: the window's cost-to-go and the policy's rank by hand, and on a
 small trained DAIVPG: the model left as it was, the same numbers twice, the measures moving with G."""
 
 import pytest
@@ -6,7 +6,7 @@ import torch as th
 
 import sb3_raif  # noqa: F401
 from sb3_raif import DAIVPG, RAIF, HimstAIF
-from sb3_raif.diagnostics.efe_fit import efe_fit, lower_share, window_returns
+from sb3_raif.daivpg.efe_fit import efe_fit, lower_share, window_returns
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
 FAST = dict(

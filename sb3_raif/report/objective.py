@@ -1,6 +1,6 @@
 """``python -m sb3_raif.report objective MODEL ENV --buffer PKL``: the terms of a saved agent's G and
 its heads' fit (:mod:`sb3_raif.diagnostics.objective_terms`); for DAIVPG and HimstAIF, their value
-G(s, a) beside its replayed costs and their policy beside G (:mod:`sb3_raif.diagnostics.efe_fit`)."""
+G(s, a) beside its replayed costs and their policy beside G (:mod:`sb3_raif.daivpg.efe_fit`)."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def format_head_fit(fit: dict[str, dict[str, float]]) -> str:
 
 
 def format_efe_fit(fit: dict[str, dict[str, float]], batch_shape: tuple[int, int], batches: int) -> str:
-    """Markdown of :func:`~sb3_raif.diagnostics.efe_fit.efe_fit`'s statistics (``batch_shape``:
+    """Markdown of :func:`~sb3_raif.daivpg.efe_fit.efe_fit`'s statistics (``batch_shape``:
     the ``(B, T)`` of the replayed batches)."""
     value, cost, action, policy = fit["value"], fit["cost"], fit["action"], fit["policy"]
     lines = [
@@ -111,8 +111,8 @@ def objective_main(argv: list[str]) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the batch sampling and rollouts (0)")
     parser.add_argument("--device", default="auto", help="torch device (auto)")
     args = parser.parse_args(argv)
+    from sb3_raif.daivpg.efe_fit import efe_fit
     from sb3_raif.daivpg.policies import EFEPolicy
-    from sb3_raif.diagnostics.efe_fit import efe_fit
     from sb3_raif.diagnostics.objective_terms import replay_diagnostics
 
     def diagnose(model, _env):

@@ -1,4 +1,6 @@
 """Does an expected-free-energy baseline's value fit what it replays, and does its policy follow it?
+(A probe of a trained agent, as :mod:`sb3_raif.diagnostics` has for RAIF; it lives beside the
+baselines because the diagnostics never import them.)
 
 An agent of DAIVPG-G or Himst-G (``docs/daivpg.md``, ``docs/himst.md``) that never succeeds has two
 readings: its objective gives it nothing to follow (before the first success every step of a
