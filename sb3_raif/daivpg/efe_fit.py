@@ -82,9 +82,10 @@ def _batch(policy: EFEPolicy, samples: SequenceSamples, actions: int) -> dict[st
     returns = window_returns(cost, cont, valid, bootstrap, policy.discount)
     value = behavior.efe(feat[:, :-1], samples.action[:, 1:].to(feat.dtype))
     # every state of the batch, as the policy loss sees them
-    uniform = th.rand((actions, *dist.mode().shape), device=feat.device, dtype=feat.dtype) * 2 - 1
+    mode = dist.mode()
+    uniform = th.rand((actions, *mode.shape), device=feat.device, dtype=feat.dtype) * 2 - 1
     g_uniform = behavior.efe(feat.unsqueeze(0).expand(actions, *feat.shape), uniform)
-    g_mode = behavior.efe(feat, dist.mode())
+    g_mode = behavior.efe(feat, mode)
     keep = valid.flatten() > 0
     return {
         "value": value.flatten()[keep],

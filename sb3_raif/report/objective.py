@@ -121,16 +121,11 @@ def objective_main(argv: list[str]) -> int:
             fit = efe_fit(model, args.batches, seed=args.seed)
             return format_efe_fit(fit, (model.batch_size, model.sequence_length), args.batches)
         model.set_random_seed(args.seed)
-        return replay_diagnostics(model, args.batches)
+        stats, fit = replay_diagnostics(model, args.batches)
+        return format_objective_terms(stats) + "\n\n" + format_head_fit(fit)
 
-    ok, result = on_saved_model(args.model, args.env, args.device, diagnose)
+    ok, text = on_saved_model(args.model, args.env, args.device, diagnose)
     if not ok:
         return 2
-    if isinstance(result, str):
-        print(result)
-        return 0
-    stats, fit = result
-    print(format_objective_terms(stats))
-    print()
-    print(format_head_fit(fit))
+    print(text)
     return 0
