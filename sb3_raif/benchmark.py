@@ -4,7 +4,7 @@ Usage::
 
     python -m sb3_raif.benchmark --algos raif,dreamer,ppo,sac --envs sb3_raif/PixelMountainCar-v0 \\
         --seeds 3 --steps 20000 --out results/mc [--address ray://head:10001] \\
-        [--cpus-per-run 1] [--gpus-per-run 0] [-params key:value ...]
+        [--cpus-per-run 1] [--gpus-per-run 0] [-tb TENSORBOARD_ROOT] [-params key:value ...]
     python -m sb3_raif.report results/mc --out docs/results
 
 Without ``--address`` Ray starts inside this process's machine (its embedded default); with one it
@@ -39,7 +39,9 @@ def _overrides(hyperparams: dict[str, dict[str, Any]], algo: str) -> dict[str, A
     return {**hyperparams.get("*", {}), **hyperparams.get(algo, {})}
 
 
-def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command) -> list[dict[str, Any]]:
+def _specs(
+    algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command, tensorboard_log
+) -> list[dict[str, Any]]:
     return [
         dict(
             algo=algo,
@@ -50,6 +52,7 @@ def _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command
             hyperparams=_overrides(hyperparams, algo),
             checkpoint_freq=checkpoint_freq,
             command=command,
+            tensorboard_log=None if tensorboard_log is None else os.path.abspath(tensorboard_log),
         )
         for env_id in envs
         for algo in algos
@@ -83,11 +86,13 @@ def run_benchmark(
     checkpoint_freq: int = 5000,
     log=print,
     command: str | None = None,
+    tensorboard_log: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run every (algo, env, seed) as a Ray task; return one result per run (``done.json`` or error).
 
     :param hyperparams: overrides per algorithm (``{"raif": {...}}``; key ``"*"`` for every algorithm)
     :param command: recorded as every run's ``command.txt`` (``main`` passes its command line)
+    :param tensorboard_log: TensorBoard root; each run's scalars in ``<root>/<algo>/<env name>_<seed>/``
     :return: per run ``{"algo", "env_id", "seed", "status": "done"|"skipped"|"failed", ...}``
     """
     import ray
@@ -95,7 +100,7 @@ def run_benchmark(
     from sb3_raif.zoo.runner import DONE_FILE, check_carry_on, finished_run, run_dir
 
     hyperparams = hyperparams or {}
-    specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command)
+    specs = _specs(algos, envs, seeds, steps, out, hyperparams, checkpoint_freq, command, tensorboard_log)
     results: list[dict[str, Any]] = []
     pending_specs = []
     for spec in specs:
@@ -235,6 +240,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--gpus-per-run", type=float, default=0.0)
     parser.add_argument("--checkpoint-freq", type=int, default=5000, help="env steps between checkpoints")
     parser.add_argument(
+        "-tb", "--tensorboard-log", default=None,
+        help="TensorBoard root (rl-zoo3's -tb); each run logs to <root>/<algo>/<env name>_<seed>/",
+    )  # fmt: skip
+    parser.add_argument(
         "-params", "--hyperparams", nargs="+", default=None,
         help="overrides, rl-zoo3 syntax; prefix algo. for one algorithm: raif.preset:\"'debug'\" n_envs:1",
     )  # fmt: skip
@@ -254,6 +263,7 @@ def main(argv: list[str] | None = None) -> int:
         results = run_benchmark(
             algos, envs, args.seeds, args.steps, args.out, args.address, args.cpus_per_run,
             args.gpus_per_run, hyperparams, args.checkpoint_freq, command=command,
+            tensorboard_log=args.tensorboard_log,
         )  # fmt: skip
     except ValueError as error:  # a finished run that cannot go on to --steps
         print(f"error: {error}", file=sys.stderr)

@@ -434,3 +434,20 @@ def test_a_report_with_nothing_to_report_is_an_error(tmp_path, capsys):
         write_report(tmp_path / "runs", tmp_path / "report", until_step=0)
     assert report_main([str(tmp_path / "runs"), "--label", "a", "--out", str(tmp_path / "cli")]) == 2
     assert "--label names groups of run directories" in capsys.readouterr().err
+
+
+def test_a_run_logs_to_tensorboard_in_a_folder_of_its_own_and_goes_on_there(seed_data):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out, tb = seed_data / "logs", seed_data / "tb"
+    # 200-step episodes: SB3 writes its scalars at the ends of episodes (log_interval)
+    run("raif", ENV_ID, 0, 810, out, hyperparams=DEBUG, checkpoint_freq=1000, tensorboard_log=tb)
+    run("raif", ENV_ID, 0, 830, out, hyperparams=DEBUG, checkpoint_freq=1000, tensorboard_log=tb)
+    series = run_dir(tb, "raif", ENV_ID, 0)
+    assert [p.name for p in series.iterdir()] == ["RAIF_1"], "the carried-on run continued its series"
+    events = EventAccumulator(str(series / "RAIF_1"), size_guidance={"scalars": 0})
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    assert "rollout/ep_rew_mean" in tags and any(tag.startswith("train/") for tag in tags)
+    steps = [event.step for event in events.Scalars("rollout/ep_rew_mean")]
+    assert steps == sorted(steps) and steps[0] > 0 and steps[-1] <= 830

@@ -181,6 +181,7 @@ def run(
     device: str = "auto",
     verbose: int = 0,
     command: str | None = None,
+    tensorboard_log: str | Path | None = None,
 ) -> dict[str, Any]:
     """Train (or resume, or carry on, or skip) one run; return the contents of its ``done.json``.
 
@@ -196,6 +197,9 @@ def run(
     :param verbose: rl-zoo3 verbosity
     :param command: the command line to record in the run's ``command.txt`` (default: rl-zoo3's,
         this process's ``sys.argv``)
+    :param tensorboard_log: TensorBoard root (rl-zoo3's ``-tb``): the run's scalars go to
+        ``<root>/<algo>/<env name>_<seed>/``, one folder per run as in ``log_folder``, and a resumed
+        run goes on in the same event series
     """
     from rl_zoo3.exp_manager import ExperimentManager
 
@@ -243,6 +247,10 @@ def run(
     model: Any = setup[0]
     if command is not None:
         atomic_write_text(Path(manager.params_path) / "command.txt", command + "\n")
+    if tensorboard_log is not None:
+        # Per run rather than rl-zoo3's <root>/<env name>/<ALGO>_<n>, whose numbering cannot tell
+        # seeds apart and races between parallel runs. SB3 reads it when learn() starts.
+        model.tensorboard_log = str(run_dir(tensorboard_log, algo, env_id, seed))
     if checkpoint is not None and checkpoint.replay_buffer is not None:
         model.load_replay_buffer(checkpoint.replay_buffer)
     has_buffer = hasattr(model, "save_replay_buffer") and getattr(model, "replay_buffer", None) is not None
