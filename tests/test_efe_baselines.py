@@ -107,7 +107,7 @@ def test_the_policy_moves_to_the_actions_of_lowest_G():
     [(DAIVPG, 1.0, "kl", 1.0, 1e-3), (HimstAIF, 12.0, "squared_error", -1.0, 1e-4)],
 )
 def test_learn_predict_save_load_and_go_on(tmp_path, cls, precision, epistemic, scale, value_lr):
-    model = cls("MultiCamPolicy", ENV_ID, seed=0, **FAST)
+    model = cls("MultiCamPolicy", ENV_ID, seed=0, tensorboard_log=str(tmp_path / "tb"), **FAST)
     assert isinstance(model.policy, EFEMultiCamPolicy)
     policy = model.policy
     assert (policy.efe_precision, policy.epistemic, policy.epistemic_scale) == (precision, epistemic, scale)
@@ -116,6 +116,7 @@ def test_learn_predict_save_load_and_go_on(tmp_path, cls, precision, epistemic, 
     assert model.policy.crspp is None and model.policy.info_gain is None
     model.learn(160)
     assert model._n_updates_done == 160 - 64 + 1
+    assert [p.name for p in (tmp_path / "tb").iterdir()] == [f"{cls.__name__}_1"], "named for the algorithm"
     values = model.logger.name_to_value
     for key in ("efe/value", "efe/td_error", "efe/epistemic", "behavior/actor_loss", "behavior/critic_loss"):
         assert key in values and np.isfinite(values[key]), key

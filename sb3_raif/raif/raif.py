@@ -742,15 +742,17 @@ class RAIF(OffPolicyAlgorithm):
         total_timesteps: int,
         callback: MaybeCallback = None,
         log_interval: int = 4,
-        tb_log_name: str = "RAIF",
+        tb_log_name: str | None = None,
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
     ) -> SelfRAIF:
+        """SB3's ``learn``; ``tb_log_name`` defaults to the class's name (``RAIF``, ``Dreamer``,
+        ``DAIVPG``, ``HimstAIF``), so that each algorithm's TensorBoard runs are named for it."""
         return super().learn(
             total_timesteps=total_timesteps,
             callback=callback,
             log_interval=log_interval,
-            tb_log_name=tb_log_name,
+            tb_log_name=tb_log_name or type(self).__name__,
             reset_num_timesteps=reset_num_timesteps,
             progress_bar=progress_bar,
         )
