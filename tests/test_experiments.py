@@ -148,3 +148,70 @@ def test_goal_position_reads_saved_agents(small_agent, capsys, load_script):
     (row,) = [r for r in _table_rows(capsys.readouterr().out) if r[0] != "model"]
     solved = int(row[1].split()[0])
     assert row[1].endswith("of 1") and (solved == 0 or 0.0 <= float(row[2]) <= 1.0)
+
+
+def test_replay_labels_counts_the_rows_and_labels_of_m_and_m_plus(small_agent, capsys, load_script):
+    replay_labels = load_script("experiments/robot/replay_labels.py")
+    replay_labels.main(*small_agent)
+    out = capsys.readouterr().out
+    rows = {r[0]: r for r in _table_rows(out) if r[0] in ("M", "M+")}
+    assert set(rows) == {"M", "M+"}
+    model = RAIF.load(small_agent[0], device="cpu")
+    model.load_replay_buffer(small_agent[1])
+    assert int(rows["M"][1]) == model.replay_buffer.size()
+    assert int(rows["M+"][1]) == model.replay_buffer.positive.size()
+    # The seed data are the expert's solved episodes: M+ holds them, every M+ row but the resets is theirs.
+    assert int(rows["M"][2]) >= int(rows["M+"][2]) >= 1
+    assert float(rows["M+"][3].rstrip(" %")) > 90 and float(rows["M"][3].rstrip(" %")) > 0
+    shares = [float(cell.rstrip(" %")) for row in rows.values() for cell in row[3:8] if cell.endswith("%")]
+    assert all(0 <= s <= 100 for s in shares)
+    assert re.search(r"The agent's own episodes in M: \d+, \d+ of them with a success step", out)
+
+
+def test_replay_labels_splits_a_buffer_into_its_episodes(load_script):
+    episodes = load_script("experiments/robot/replay_labels.py").episodes
+    is_first = np.array([1, 0, 0, 1, 0, 1, 0, 0, 0], bool)
+    assert episodes(is_first, 9) == [slice(0, 3), slice(3, 5), slice(5, 9)]
+    assert episodes(is_first, 4) == [slice(0, 3), slice(3, 4)]
+
+
+def test_metaworld_progress_measures_agent_random_and_expert(tmp_path, capsys, load_script):
+    env_id = "sb3_raif/MetaWorld-reach-v0"
+    RAIF("MultiCamPolicy", env_id, preset="debug", buffer_size=1_000, seed=0).save(tmp_path / "model.zip")
+    progress = load_script("experiments/metaworld/progress.py")
+    progress.main([str(tmp_path / "model.zip"), "--env", env_id, "--episodes", "1"])
+    rows = {r[0]: r for r in _table_rows(capsys.readouterr().out) if r[0] != "policy"}
+    assert list(rows) == ["agent, mode", "agent, sampled", "random", "scripted expert"]
+    assert rows["scripted expert"][1] == "1 of 1"  # Meta-World's own policy solves reach
+    for row in rows.values():
+        closest, near, left, best = (float(c) for c in row[2:])
+        assert closest >= 0 and 0 <= near <= 1 and left >= 0 and 0 <= best <= 10
+    assert float(rows["scripted expert"][5]) > float(rows["random"][5])
+
+
+def test_metaworld_progress_refuses_another_suite(small_agent, load_script):
+    progress = load_script("experiments/metaworld/progress.py")
+    with pytest.raises(ValueError, match="not a Meta-World env"):
+        progress.table(RAIF.load(small_agent[0], device="cpu"), ENV_ID, 1)
+
+
+def test_scalars_writes_one_row_per_step_and_leaves_missing_tags_empty(tmp_path, load_script):
+    import io
+
+    from stable_baselines3.common.logger import configure
+
+    logger = configure(str(tmp_path), ["tensorboard"])
+    logger.record("world_model/loss", 2.5)
+    logger.dump(step=16)
+    logger.record("world_model/loss", 1.25)
+    logger.record("behavior/value", -0.5)
+    logger.dump(step=32)
+    logger.close()
+    out = io.StringIO()
+    load_script("experiments/robot/scalars.py").write_csv(tmp_path, out)
+    assert out.getvalue().splitlines() == ["step,behavior/value,world_model/loss", "16,,2.5", "32,-0.5,1.25"]
+
+
+def test_scalars_says_where_it_found_no_events(tmp_path, load_script):
+    with pytest.raises(FileNotFoundError, match="no TensorBoard event files"):
+        load_script("experiments/robot/scalars.py").scalars(tmp_path)
