@@ -87,6 +87,7 @@ def policies(model: RAIF, env: gym.Env) -> dict[str, tuple[Act, Callable[[], Non
 def table(model: RAIF, env_id: str, n: int) -> str:
     env = gym.make(env_id)
     if not hasattr(env.unwrapped, "metaworld_env"):
+        env.close()
         raise ValueError(f"{env_id} is not a Meta-World env (expected sb3_raif/MetaWorld-<task>-v0)")
     lines = [
         f"{env_id}, {n} new resets (seeds {FIRST_SEED:,}-{FIRST_SEED + n - 1:,})",
@@ -113,7 +114,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--env", required=True, help="the agent's env id, e.g. sb3_raif/MetaWorld-push-v0")
     parser.add_argument("--episodes", type=int, default=10)
     args = parser.parse_args(argv)
-    print(table(algorithm_of(args.model).load(args.model, device="cpu"), args.env, args.episodes))
+    try:
+        print(table(algorithm_of(args.model).load(args.model, device="cpu"), args.env, args.episodes))
+    except (ValueError, FileNotFoundError) as error:
+        parser.error(str(error))
 
 
 if __name__ == "__main__":
