@@ -17,6 +17,7 @@ import itertools
 
 import numpy as np
 
+from sb3_raif.common.dual_buffer import RAIF_EXTRA_KEYS
 from sb3_raif.report.saved_model import algorithm_of
 
 COLUMNS = (
@@ -37,15 +38,26 @@ def episodes(is_first: np.ndarray, size: int) -> list[slice]:
     return [slice(a, b) for a, b in itertools.pairwise(starts)]
 
 
-def label_row(name: str, buffer) -> tuple[str, list[slice]]:
-    """A table row of one buffer's labels, and its episodes' rows."""
+def read_labels(name: str, buffer) -> dict[str, np.ndarray | list[slice]]:
+    """One buffer's per-row labels, read once: ``rho``, ``refresh_weight``, the ``expert`` and
+    ``success`` masks, and its ``episodes`` (row slices)."""
     size = int(buffer.size())
     if buffer.n_envs != 1 or np.any(buffer.full):
         raise ValueError(f"{name}: expected one env's rows in order (n_envs 1, not wrapped)")
-    extra = {key: np.asarray(buffer.extras[key][:size, 0]) for key in ("rho", "refresh_weight", "is_expert")}
-    success = np.asarray(buffer.extras["is_success"][:size, 0]) > 0.5
-    spans = episodes(np.asarray(buffer.is_first[:size, 0]), size)
-    rho = extra["rho"]
+    column = {key: np.asarray(buffer.extras[key][:size, 0]) for key in RAIF_EXTRA_KEYS}
+    return {
+        "rho": column["rho"],
+        "refresh_weight": column["refresh_weight"],
+        "expert": column["is_expert"] > 0.5,
+        "success": column["is_success"] > 0.5,
+        "episodes": episodes(np.asarray(buffer.is_first[:size, 0]), size),
+    }
+
+
+def label_row(name: str, labels: dict) -> str:
+    """A table row of one buffer's labels (:func:`read_labels`)."""
+    rho = labels["rho"]
+    size = len(rho)
 
     def share(mask: np.ndarray) -> str:
         return f"{100 * float(np.mean(mask)):.0f} %" if size else "-"
@@ -53,22 +65,21 @@ def label_row(name: str, buffer) -> tuple[str, list[slice]]:
     cells = [
         name,
         str(size),
-        str(len(spans)),
-        share(extra["is_expert"] > 0.5),
-        share(success),
+        str(len(labels["episodes"])),
+        share(labels["expert"]),
+        share(labels["success"]),
         share(rho > 0),
         share(rho < 0),
         f"{float(np.mean(np.abs(rho))):.2f}" if size else "-",
-        share(extra["refresh_weight"] > 0),
+        share(labels["refresh_weight"] > 0),
     ]
-    return "| " + " | ".join(cells) + " |", spans
+    return "| " + " | ".join(cells) + " |"
 
 
-def own_episodes(buffer, spans: list[slice]) -> str:
+def own_episodes(labels: dict) -> str:
     """How many of M's episodes are the agent's, and which of them reached a success step."""
-    expert = np.asarray(buffer.extras["is_expert"][:, 0]) > 0.5
-    success = np.asarray(buffer.extras["is_success"][:, 0]) > 0.5
-    own = [s for s in spans if not expert[s].any()]
+    expert, success = labels["expert"], labels["success"]
+    own = [s for s in labels["episodes"] if not expert[s].any()]
     solved = [i for i, s in enumerate(own) if success[s].any()]
     first = f"; the first is its episode {solved[0] + 1}" if solved else ""
     return f"The agent's own episodes in M: {len(own)}, {len(solved)} of them with a success step{first}."
@@ -80,13 +91,13 @@ def main(model_path: str, buffer_path: str) -> None:
     memory = model.replay_buffer
     print("| buffer | " + " | ".join(COLUMNS) + " |")
     print("|---" * (len(COLUMNS) + 1) + "|")
-    row, spans = label_row("M", memory)
-    print(row)
+    labels = read_labels("M", memory)
+    print(label_row("M", labels))
     positive = getattr(memory, "positive", None)
     if positive is not None:
-        print(label_row("M+", positive)[0])
+        print(label_row("M+", read_labels("M+", positive)))
     print()
-    print(own_episodes(memory, spans))
+    print(own_episodes(labels))
 
 
 if __name__ == "__main__":
