@@ -189,6 +189,24 @@ def test_metaworld_progress_measures_agent_random_and_expert(tmp_path, capsys, l
     assert float(rows["scripted expert"][5]) > float(rows["random"][5])
 
 
+def test_metaworld_progress_plays_only_the_policies_asked_and_repeats_a_sampled_row(
+    tmp_path, capsys, load_script
+):
+    env_id = "sb3_raif/MetaWorld-reach-v0"
+    RAIF("MultiCamPolicy", env_id, preset="debug", buffer_size=1_000, seed=0).save(tmp_path / "model.zip")
+    progress = load_script("experiments/metaworld/progress.py")
+    args = [str(tmp_path / "model.zip"), "--env", env_id, "--episodes", "1", "--policies", "sampled"]
+    progress.main([*args, "--first-seed", "20010"])
+    first = capsys.readouterr().out
+    assert "1 new resets (seeds 20,010-20,010)" in first
+    assert [r[0] for r in _table_rows(first) if r[0] != "policy"] == ["agent, sampled"]
+    progress.main([*args, "--first-seed", "20010"])
+    assert capsys.readouterr().out == first
+    with pytest.raises(SystemExit):
+        progress.main([*args, "--episodes", "0"])
+    assert "--episodes must be at least 1" in capsys.readouterr().err
+
+
 def test_metaworld_progress_refuses_another_suite(small_agent, load_script):
     progress = load_script("experiments/metaworld/progress.py")
     with pytest.raises(ValueError, match="not a Meta-World env"):

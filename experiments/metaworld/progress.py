@@ -10,12 +10,16 @@ first-object positions); the share of episodes where Meta-World flags ``near_obj
 of the object's distance to its target is left at the end (``obj_to_target``, as a share of the
 first step's); and the highest shaped reward an episode reaches (``unscaled_reward``, 0 to 10,
 which Meta-World's tasks give 10 at the goal).
+
+``--policies sampled --first-seed 20010 --episodes 20`` plays only the sampled agent on the next
+20 resets. Each policy's episodes start from ``set_random_seed(first seed)``, so a sampled row
+repeats on the same machine.
 """
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import gymnasium as gym
 import numpy as np
@@ -69,39 +73,57 @@ def agent_act(model: RAIF, deterministic: bool) -> tuple[Act, Callable[[], None]
     return act, reset
 
 
-def policies(model: RAIF, env: gym.Env) -> dict[str, tuple[Act, Callable[[], None]]]:
+POLICIES = {  # short name: the table's row label
+    "mode": "agent, mode",
+    "sampled": "agent, sampled",
+    "random": "random",
+    "expert": "scripted expert",
+}
+
+
+def policies(model: RAIF, env: gym.Env, first_seed: int) -> dict[str, tuple[Act, Callable[[], None]]]:
+    """Each policy of ``POLICIES`` by its short name: its act function and its reset."""
     expert = scripted_policy(env.unwrapped.task)
     space = env.action_space
-    space.seed(FIRST_SEED)
+    space.seed(first_seed)
     return {
-        "agent, mode": agent_act(model, deterministic=True),
-        "agent, sampled": agent_act(model, deterministic=False),
+        "mode": agent_act(model, deterministic=True),
+        "sampled": agent_act(model, deterministic=False),
         "random": (lambda _obs, _info: space.sample(), lambda: None),
-        "scripted expert": (
+        "expert": (
             lambda _obs, info: np.clip(expert.get_action(info["state"]), -1, 1).astype(np.float32),
             lambda: None,
         ),
     }
 
 
-def table(model: RAIF, env_id: str, n: int) -> str:
+def table(
+    model: RAIF,
+    env_id: str,
+    n: int,
+    first_seed: int = FIRST_SEED,
+    names: Sequence[str] = tuple(POLICIES),
+) -> str:
     env = gym.make(env_id)
     if not hasattr(env.unwrapped, "metaworld_env"):
         env.close()
         raise ValueError(f"{env_id} is not a Meta-World env (expected sb3_raif/MetaWorld-<task>-v0)")
     lines = [
-        f"{env_id}, {n} new resets (seeds {FIRST_SEED:,}-{FIRST_SEED + n - 1:,})",
+        f"{env_id}, {n} new resets (seeds {first_seed:,}-{first_seed + n - 1:,})",
         "",
         "| policy | solved | closest hand to object (m) | near_object | obj_to_target left "
         "| best shaped reward |",
         "|---|---|---|---|---|---|",
     ]
-    for name, (act, reset) in policies(model, env).items():
-        runs = [episode(env, act, FIRST_SEED + i, reset) for i in range(n)]
+    playable = policies(model, env, first_seed)
+    for name in names:
+        act, reset = playable[name]
+        model.set_random_seed(first_seed)  # the sampled agent's draws, repeatable
+        runs = [episode(env, act, first_seed + i, reset) for i in range(n)]
         mean = {key: float(np.mean([r[key] for r in runs])) for key in runs[0]}
         solved = sum(r["success"] for r in runs)
         lines.append(
-            f"| {name} | {solved} of {n} | {mean['closest']:.3f} | {mean['near']:.2f} | "
+            f"| {POLICIES[name]} | {solved} of {n} | {mean['closest']:.3f} | {mean['near']:.2f} | "
             f"{mean['left']:.2f} | {mean['best']:.2f} |"
         )
     env.close()
@@ -113,9 +135,16 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("model")
     parser.add_argument("--env", required=True, help="the agent's env id, e.g. sb3_raif/MetaWorld-push-v0")
     parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--first-seed", type=int, default=FIRST_SEED, help="the first reset's seed")
+    parser.add_argument(
+        "--policies", nargs="+", choices=tuple(POLICIES), default=tuple(POLICIES), help="which to play"
+    )
     args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes must be at least 1, got {args.episodes}")
     try:
-        print(table(algorithm_of(args.model).load(args.model, device="cpu"), args.env, args.episodes))
+        model = algorithm_of(args.model).load(args.model, device="cpu")
+        print(table(model, args.env, args.episodes, args.first_seed, args.policies))
     except (ValueError, FileNotFoundError) as error:
         parser.error(str(error))
 
