@@ -175,11 +175,20 @@ def test_replay_labels_splits_a_buffer_into_its_episodes(load_script):
     assert episodes(is_first, 4) == [slice(0, 3), slice(3, 4)]
 
 
-def test_metaworld_progress_measures_agent_random_and_expert(tmp_path, capsys, load_script):
-    env_id = "sb3_raif/MetaWorld-reach-v0"
-    RAIF("MultiCamPolicy", env_id, preset="debug", buffer_size=1_000, seed=0).save(tmp_path / "model.zip")
+REACH = "sb3_raif/MetaWorld-reach-v0"
+
+
+@pytest.fixture(scope="module")
+def reach_model(tmp_path_factory) -> str:
+    """An untrained debug-sized RAIF on Meta-World reach, saved (progress.py's input)."""
+    path = tmp_path_factory.mktemp("reach") / "model.zip"
+    RAIF("MultiCamPolicy", REACH, preset="debug", buffer_size=1_000, seed=0).save(path)
+    return str(path)
+
+
+def test_metaworld_progress_measures_agent_random_and_expert(reach_model, capsys, load_script):
     progress = load_script("experiments/metaworld/progress.py")
-    progress.main([str(tmp_path / "model.zip"), "--env", env_id, "--episodes", "1"])
+    progress.main([reach_model, "--env", REACH, "--episodes", "1"])
     rows = {r[0]: r for r in _table_rows(capsys.readouterr().out) if r[0] != "policy"}
     assert list(rows) == ["agent, mode", "agent, sampled", "random", "scripted expert"]
     assert rows["scripted expert"][1] == "1 of 1"  # Meta-World's own policy solves reach
@@ -190,12 +199,10 @@ def test_metaworld_progress_measures_agent_random_and_expert(tmp_path, capsys, l
 
 
 def test_metaworld_progress_plays_only_the_policies_asked_and_repeats_a_sampled_row(
-    tmp_path, capsys, load_script
+    reach_model, capsys, load_script
 ):
-    env_id = "sb3_raif/MetaWorld-reach-v0"
-    RAIF("MultiCamPolicy", env_id, preset="debug", buffer_size=1_000, seed=0).save(tmp_path / "model.zip")
     progress = load_script("experiments/metaworld/progress.py")
-    args = [str(tmp_path / "model.zip"), "--env", env_id, "--episodes", "1", "--policies", "sampled"]
+    args = [reach_model, "--env", REACH, "--episodes", "1", "--policies", "sampled"]
     progress.main([*args, "--first-seed", "20010"])
     first = capsys.readouterr().out
     assert "1 new resets (seeds 20,010-20,010)" in first
