@@ -187,7 +187,7 @@ def reach_model(tmp_path_factory) -> str:
 
 
 def test_metaworld_progress_measures_agent_random_and_expert(reach_model, capsys, load_script):
-    progress = load_script("experiments/metaworld/progress.py")
+    progress = load_script("experiments/robot/progress.py")
     progress.main([reach_model, "--env", REACH, "--episodes", "1"])
     rows = {r[0]: r for r in _table_rows(capsys.readouterr().out) if r[0] != "policy"}
     assert list(rows) == ["agent, mode", "agent, sampled", "random", "scripted expert"]
@@ -201,7 +201,7 @@ def test_metaworld_progress_measures_agent_random_and_expert(reach_model, capsys
 def test_metaworld_progress_plays_only_the_policies_asked_and_repeats_a_sampled_row(
     reach_model, capsys, load_script
 ):
-    progress = load_script("experiments/metaworld/progress.py")
+    progress = load_script("experiments/robot/progress.py")
     args = [reach_model, "--env", REACH, "--episodes", "1", "--policies", "sampled"]
     progress.main([*args, "--first-seed", "20010"])
     first = capsys.readouterr().out
@@ -212,12 +212,36 @@ def test_metaworld_progress_plays_only_the_policies_asked_and_repeats_a_sampled_
     with pytest.raises(SystemExit):
         progress.main([*args, "--episodes", "0"])
     assert "--episodes must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        progress.main([*args, "--max-steps", "0"])
+    assert "--max-steps must be at least 1" in capsys.readouterr().err
 
 
-def test_metaworld_progress_refuses_another_suite(small_agent, load_script):
-    progress = load_script("experiments/metaworld/progress.py")
-    with pytest.raises(ValueError, match="not a Meta-World env"):
+def test_progress_refuses_a_suite_without_measures(small_agent, load_script):
+    progress = load_script("experiments/robot/progress.py")
+    with pytest.raises(ValueError, match="has no progress measures here"):
         progress.table(RAIF.load(small_agent[0], device="cpu"), ENV_ID, 1)
+
+
+def test_door_progress_measures_the_handle_lever_and_hinge(tmp_path, capsys, load_script):
+    door = "sb3_raif/Robosuite-Door-v0"
+    model = tmp_path / "door.zip"
+    RAIF("MultiCamPolicy", door, preset="debug", buffer_size=1_000, seed=0).save(model)
+    progress = load_script("experiments/robot/progress.py")
+    args = ["--episodes", "1", "--policies", "mode", "expert", "--max-steps", "120"]
+    progress.main([str(model), "--env", door, *args])  # the expert opens it in 77-93 steps
+    out = capsys.readouterr().out
+    assert "1 new resets (seeds 20,000-20,000), cut at 120 agent steps" in out
+    assert "| closest hand to handle (m) | widest lever (rad) | widest door (rad) |" in out
+    rows = {r[0]: r for r in _table_rows(out) if r[0] != "policy"}
+    assert list(rows) == ["agent, mode", "scripted expert"]
+    closest, lever, hinge = (float(c) for c in rows["scripted expert"][2:])
+    assert (
+        rows["scripted expert"][1] == "1 of 1" and hinge > 0.3
+    )  # robosuite's success: the door past 0.3 rad
+    assert closest < 0.05 and lever > 1.0  # it reached the handle and pressed the lever to open the latch
+    agent_closest, _, agent_hinge = (float(c) for c in rows["agent, mode"][2:])
+    assert agent_closest > closest and agent_hinge < 0.3  # an untrained agent opens nothing
 
 
 def test_scalars_writes_one_row_per_step_and_leaves_missing_tags_empty(tmp_path, load_script):

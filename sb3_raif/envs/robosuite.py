@@ -257,6 +257,13 @@ def door_expert(
 #: the flat state's length of each task's state twin
 STATE_SHAPES = {"Lift": (60,), "Door": (64,)}
 
+#: Where each task's flat state (the state twin's observation, ``info["state"]`` of the pixel env)
+#: holds the parts its scripted expert reads: positions in m, angles in rad.
+STATE_PARTS: dict[str, dict[str, slice | int]] = {
+    "Lift": {"eef": _EEF, "fingers": _FINGERS, "cube": _CUBE},
+    "Door": {"eef": _EEF, "eef_quat": _EEF_QUAT, "handle": _HANDLE, "hinge": _HINGE, "lever": _HANDLE_ANGLE},
+}
+
 
 def scripted_policy(task: str):
     """The scripted expert of a robosuite task (``state -> action``): :func:`lift_expert` for Lift,
