@@ -9,7 +9,7 @@
     - info_keywords: !!python/tuple
       - is_success
       - episode_success
-      override_existing: true
+      override_existing: false
   - - n_timesteps
     - 5000000.0
   - - policy

@@ -23,14 +23,14 @@
         info_keywords: !!python/tuple
         - is_success
         - episode_success
-        override_existing: true
+        override_existing: false
       preset: tiny
   - - log_folder
     - null
   - - n_eval_envs
     - 1
   - - n_timesteps
-    - 10000
+    - 20000
   - - save_freq
     - -1
   - - seed
