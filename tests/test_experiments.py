@@ -236,12 +236,37 @@ def test_door_progress_measures_the_handle_lever_and_hinge(tmp_path, capsys, loa
     rows = {r[0]: r for r in _table_rows(out) if r[0] != "policy"}
     assert list(rows) == ["agent, mode", "scripted expert"]
     closest, lever, hinge = (float(c) for c in rows["scripted expert"][2:])
-    assert (
-        rows["scripted expert"][1] == "1 of 1" and hinge > 0.3
-    )  # robosuite's success: the door past 0.3 rad
+    # robosuite's success: the door past 0.3 rad
+    assert rows["scripted expert"][1] == "1 of 1" and hinge > 0.3
     assert closest < 0.05 and lever > 1.0  # it reached the handle and pressed the lever to open the latch
     agent_closest, _, agent_hinge = (float(c) for c in rows["agent, mode"][2:])
     assert agent_closest > closest and agent_hinge < 0.3  # an untrained agent opens nothing
+
+
+def test_robosuite_measures_read_the_state_parts(load_script):
+    from sb3_raif.envs.robosuite import STATE_PARTS
+
+    progress = load_script("experiments/robot/progress.py")
+    door, lift = STATE_PARTS["Door"], STATE_PARTS["Lift"]
+
+    def state(size: int, **parts) -> dict:
+        flat = np.zeros(size, np.float32)
+        for name, value in parts.items():
+            flat[STATE_PARTS["Door" if size == 64 else "Lift"][name]] = value
+        return {"state": flat}
+
+    steps = [
+        state(64, eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.2, hinge=0.0),
+        state(64, eef=[0.0, 0.2, 1.0], handle=[0.0, 0.3, 1.0], lever=1.1, hinge=0.35),
+        state(64, eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.5, hinge=0.1),
+    ]
+    assert np.allclose(progress.door_measures(steps), (0.1, 1.1, 0.35))
+    steps = [
+        state(60, eef=[0.0, 0.0, 1.0], cube=[0.3, 0.0, 0.82]),
+        state(60, eef=[0.3, 0.0, 0.9], cube=[0.3, 0.0, 0.87]),
+    ]
+    assert np.allclose(progress.lift_measures(steps), (0.03, 0.05))
+    assert door["eef"] == lift["eef"]  # both tasks' proprio-state comes first
 
 
 def test_scalars_writes_one_row_per_step_and_leaves_missing_tags_empty(tmp_path, load_script):
