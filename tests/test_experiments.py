@@ -244,29 +244,28 @@ def test_door_progress_measures_the_handle_lever_and_hinge(tmp_path, capsys, loa
 
 
 def test_robosuite_measures_read_the_state_parts(load_script):
-    from sb3_raif.envs.robosuite import STATE_PARTS
+    from sb3_raif.envs.robosuite import STATE_PARTS, STATE_SHAPES
 
     progress = load_script("experiments/robot/progress.py")
-    door, lift = STATE_PARTS["Door"], STATE_PARTS["Lift"]
 
-    def state(size: int, **parts) -> dict:
-        flat = np.zeros(size, np.float32)
+    def state(task: str, **parts) -> dict:
+        flat = np.zeros(STATE_SHAPES[task], np.float32)
         for name, value in parts.items():
-            flat[STATE_PARTS["Door" if size == 64 else "Lift"][name]] = value
+            flat[STATE_PARTS[task][name]] = value
         return {"state": flat}
 
     steps = [
-        state(64, eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.2, hinge=0.0),
-        state(64, eef=[0.0, 0.2, 1.0], handle=[0.0, 0.3, 1.0], lever=1.1, hinge=0.35),
-        state(64, eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.5, hinge=0.1),
+        state("Door", eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.2, hinge=0.0),
+        state("Door", eef=[0.0, 0.2, 1.0], handle=[0.0, 0.3, 1.0], lever=1.1, hinge=0.35),
+        state("Door", eef=[0.0, 0.0, 1.0], handle=[0.0, 0.3, 1.0], lever=0.5, hinge=0.1),
     ]
     assert np.allclose(progress.door_measures(steps), (0.1, 1.1, 0.35))
     steps = [
-        state(60, eef=[0.0, 0.0, 1.0], cube=[0.3, 0.0, 0.82]),
-        state(60, eef=[0.3, 0.0, 0.9], cube=[0.3, 0.0, 0.87]),
+        state("Lift", eef=[0.0, 0.0, 1.0], cube=[0.3, 0.0, 0.82]),
+        state("Lift", eef=[0.3, 0.0, 0.9], cube=[0.3, 0.0, 0.87]),
     ]
     assert np.allclose(progress.lift_measures(steps), (0.03, 0.05))
-    assert door["eef"] == lift["eef"]  # both tasks' proprio-state comes first
+    assert STATE_PARTS["Door"]["eef"] == STATE_PARTS["Lift"]["eef"]  # both tasks' proprio-state comes first
 
 
 def test_scalars_writes_one_row_per_step_and_leaves_missing_tags_empty(tmp_path, load_script):
