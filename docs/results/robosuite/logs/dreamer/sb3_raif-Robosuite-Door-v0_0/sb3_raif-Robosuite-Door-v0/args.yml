@@ -30,7 +30,7 @@
   - - n_eval_envs
     - 1
   - - n_timesteps
-    - 30000
+    - 50000
   - - save_freq
     - -1
   - - seed
