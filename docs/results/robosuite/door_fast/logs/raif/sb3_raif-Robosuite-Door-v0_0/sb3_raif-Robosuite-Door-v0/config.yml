@@ -1,0 +1,24 @@
+!!python/object/apply:collections.OrderedDict
+- - - buffer_size
+    - 100000
+  - - critic_lr
+    - 0.0003
+  - - expert_data
+    - sb3_raif/robosuite-door-expert-v0
+  - - learning_rate
+    - 0.0003
+  - - learning_starts
+    - 1024
+  - - monitor_kwargs
+    - info_keywords: !!python/tuple
+      - is_success
+      - episode_success
+      override_existing: false
+  - - n_timesteps
+    - 5000000.0
+  - - policy
+    - MultiCamPolicy
+  - - preset
+    - tiny
+  - - train_ratio
+    - 64
