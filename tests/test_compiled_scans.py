@@ -75,6 +75,10 @@ def _observe_run(model, embed, action, is_first, compiled: bool):
     return post, prior, _grads(loss, [embed, *params])
 
 
+# The heavier compiled graphs compile their C++ for 40-85 s each from a cold Inductor cache on a
+# 2-core AVX2 CPU, so they run with `make test-slow`; the preference rollout keeps the compiled
+# path in `make test`.
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["rssm", "crspp"])
 def test_compiled_filter_matches_eager(kind):
     th.manual_seed(0)
@@ -113,6 +117,7 @@ def test_compiled_preference_rollout_matches_eager():
     assert runs[1]["stoch"].shape == (4, n, PRESET.stoch, PRESET.classes)
 
 
+@pytest.mark.slow
 def test_compiled_imagination_matches_eager():
     world_model, behavior, start = _imagination_setup()
     runs = []
@@ -180,6 +185,7 @@ def test_raif_trains_with_compiled_networks(tmp_path):
     np.testing.assert_allclose(loaded_action, action, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_compiled_behaviour_losses_match_eager():
     """The compiled heads, returns and losses of ``Behavior.losses`` equal the eager ones."""
     import copy

@@ -37,8 +37,12 @@ HAS_COMPILER = shutil.which("g++") is not None or shutil.which("c++") is not Non
         (0, False, False, "tanh"),
         (2, True, False, "tanh"),  # the behaviour case: only the input gradients are needed
         (2, True, False, "identity"),
-        pytest.param(
-            2, True, True, "tanh", marks=pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")
+        pytest.param(  # compiles its chunk kernels: with `make test-slow`
+            2,
+            True,
+            True,
+            "tanh",
+            marks=[pytest.mark.slow, pytest.mark.skipif(not HAS_COMPILER, reason="no C++ compiler")],
         ),
     ],
 )
