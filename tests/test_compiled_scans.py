@@ -211,3 +211,40 @@ def test_compiled_behaviour_losses_match_eager():
         assert (got is None) == (want is None)
         if want is not None:
             th.testing.assert_close(got, want, atol=1e-5, rtol=1e-4)
+
+
+def test_compiled_acting_matches_eager():
+    """``compile_networks`` compiles the acting step: the same actions and states, step by step,
+    for two envs through an episode start of one of them (the compiled step always runs the reset,
+    masked by the flags; the eager one skips it when no env starts)."""
+    import gymnasium as gym
+    import numpy as np
+
+    import sb3_raif  # noqa: F401
+    from sb3_raif import RAIF
+
+    env = gym.make("sb3_raif/PixelMountainCar-v0")
+    model = RAIF("MultiCamPolicy", env, preset="debug", seed=0, learning_starts=64)
+    policy = model.policy
+    rng = np.random.default_rng(0)
+    frames = rng.integers(0, 256, size=(4, 2, *env.observation_space.shape), dtype=np.uint8)
+    starts = [
+        np.array([True, True]),
+        np.array([False, False]),
+        np.array([False, True]),
+        np.array([False, False]),
+    ]
+    runs = []
+    for compiled in (False, True):
+        policy.compile_networks = compiled
+        th.manual_seed(3)
+        state, steps = None, []
+        for obs, start in zip(frames, starts):
+            action, state = policy.predict(obs, state=state, episode_start=start)
+            steps.append((action, *state))
+        runs.append(steps)
+    assert policy._compiled and "_act_step" in policy._compiled
+    for eager_step, compiled_step in zip(*runs):
+        for want, got in zip(eager_step, compiled_step):
+            np.testing.assert_allclose(got, want, atol=1e-5, rtol=1e-5)
+    assert np.isin(runs[1][-1][2], (0.0, 1.0)).all()  # the compiled step still draws one-hot latents

@@ -24,7 +24,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
-from sb3_raif.common.networks import WEIGHT_INITS, MultiDecoder, init_trunc_normal_
+from sb3_raif.common.networks import WEIGHT_INITS, CompiledMethods, MultiDecoder, init_trunc_normal_
 from sb3_raif.common.performance import flush_denormals, resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.behavior import Behavior, Critic
@@ -64,7 +64,7 @@ class RAIFState(NamedTuple):
     action: np.ndarray
 
 
-class RAIFPolicy(BasePolicy):
+class RAIFPolicy(CompiledMethods, BasePolicy):
     """World model (RSSM), actor and critic of R-AIF, with the optimisers that train them.
 
     :param observation_space: observation space (images CHW uint8, as SB3's ``VecTransposeImage`` gives)
@@ -88,7 +88,9 @@ class RAIFPolicy(BasePolicy):
         :data:`~sb3_raif.raif.world_model.FILTER_BLOCK` steps), the preference rollout, the
         imagination rollout, the behaviour losses and, with ``fused_kernels``, the
         information-gain chunk kernels (the first update compiles for minutes with an empty
-        Inductor cache; needs a C++ compiler on CPU). Acting stays eager
+        Inductor cache; needs a C++ compiler on CPU), and the acting step of :meth:`act` (one
+        graph per batch size and ``deterministic`` / latent setting, compiled on the first
+        ``predict``; about 0.6 of the eager step's latency on a 2-core CPU, docs/speed.md)
     :param acting_latent: what ``predict(deterministic=False)`` (and so training's data collection)
         feeds the actor: ``"sample"`` draws the posterior latent ``s_t ~ q(s_t | h_t, o_t)`` at each
         step (the authors' code and DreamerV3); ``"mode"`` takes its most likely value and keeps
@@ -596,23 +598,46 @@ class RAIFPolicy(BasePolicy):
         :return: actions in ``[-1, 1]`` and the new state
         """
         device = self.device
-        prev = {
-            "deter": th.as_tensor(state.deter, device=device),
-            "stoch": th.as_tensor(state.stoch, device=device),
-        }
+        deter = th.as_tensor(state.deter, device=device)
+        stoch = th.as_tensor(state.stoch, device=device)
         prev_action = th.as_tensor(state.action, device=device)
         starts = np.asarray(episode_start, dtype=bool)
-        # The reset (and the initial state it computes) only runs when some env starts an episode.
-        is_first = th.as_tensor(starts, device=device) if starts.any() else None
-        embed = self.world_model.encode_obs(obs)
         sample_latent = not deterministic and self.acting_latent == "sample"
-        post = self.world_model.rssm.posterior_step(prev, prev_action, embed, is_first, sample_latent)
-        feat = self.world_model.rssm.get_feat(post)
-        action = self.behavior.actor.act(feat, deterministic)  # in [-1, 1], as the env gets it
+        if self.compile_networks:
+            # One graph for every step: the reset always runs, masked by the flags.
+            step = self._compiled_fn("_act_step")
+            is_first: th.Tensor | None = th.as_tensor(starts, device=device)
+        else:
+            # The reset (and the initial state it computes) only runs when some env starts an episode.
+            step = self._act_step
+            is_first = th.as_tensor(starts, device=device) if starts.any() else None
+        action, deter, stoch = step(obs, deter, stoch, prev_action, is_first, sample_latent, deterministic)
         new_state = RAIFState(
-            post["deter"].cpu().numpy(), post["stoch"].cpu().numpy(), action.cpu().numpy().astype(np.float32)
+            deter.cpu().numpy(), stoch.cpu().numpy(), action.cpu().numpy().astype(np.float32)
         )
         return action, new_state
+
+    def _act_step(
+        self,
+        obs: PyTorchObs,
+        deter: th.Tensor,
+        stoch: th.Tensor,
+        prev_action: th.Tensor,
+        is_first: th.Tensor | None,
+        sample_latent: bool,
+        deterministic: bool,
+    ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """The tensor part of :meth:`act` (what ``compile_networks`` compiles).
+
+        :return: the action in ``[-1, 1]`` and the posterior's ``deter`` and ``stoch``
+        """
+        embed = self.world_model.encode_obs(obs)
+        rssm = self.world_model.rssm
+        post = rssm.posterior_step(
+            {"deter": deter, "stoch": stoch}, prev_action, embed, is_first, sample_latent
+        )
+        action = self.behavior.actor.act(rssm.get_feat(post), deterministic)
+        return action, post["deter"], post["stoch"]
 
     def predict(  # type: ignore[override]
         self,

@@ -651,7 +651,8 @@ class WorldModel(CompiledMethods, nn.Module):
 
         The compiled callables are kept outside the module tree and out of pickles, as those of
         :class:`~sb3_raif.common.networks.CompiledMethods`, so ``state_dict`` keys and saving are
-        unchanged; acting keeps the eager encoder (other batch shapes).
+        unchanged; with ``compile_networks`` acting compiles the encoder in the policy's own acting
+        step (other batch shapes).
         """
         if flag and self._compiled is None:
             self._compiled = {
