@@ -19,8 +19,6 @@ milliseconds, with its ratio to the first setting; ``--json`` writes the per-ste
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 import statistics
 import sys
@@ -30,8 +28,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-# the sibling script: its env and its "LABEL: KEY=VALUE ..." settings
-from alternating import ENV_ID, parse_setting
+# the sibling script: its env, its "LABEL: KEY=VALUE ..." settings and their command line
+from alternating import ENV_ID, parsed_settings, print_header, settings_parser, write_json
 
 from sb3_raif.hyperparams import split_arguments
 
@@ -122,32 +120,19 @@ def table(rows: list[dict[str, Any]], warmup: int) -> str:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument("settings", nargs="+", help="'LABEL: KEY=VALUE ...' (at least one)")
-    parser.add_argument("--preset", default="tiny")
+    parser = settings_parser(__doc__, "also write the per-step times to this file")
     parser.add_argument("--rounds", type=int, default=4, help="alternating rounds per setting")
     parser.add_argument("--steps", type=int, default=300, help="predictions per round")
     parser.add_argument("--warmup", type=int, default=20, help="steps of each round left out")
     parser.add_argument("--n-envs", type=int, default=1, help="observations per predict call")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--json", default=None, help="also write the per-step times to this file")
     args = parser.parse_args(argv)
     if args.rounds < 1 or args.n_envs < 1 or not 0 <= args.warmup < args.steps:
         parser.error("--rounds and --n-envs must be >= 1, and 0 <= --warmup < --steps")
-    try:
-        settings = [parse_setting(text) for text in args.settings]
-    except ValueError as err:
-        parser.error(str(err))
-    import torch as th
-
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {args.preset}, env {ENV_ID}")
+    settings = parsed_settings(parser, args)
+    print_header(args.preset)
     rows = measure(settings, args.preset, args.rounds, args.steps, args.n_envs, args.seed)
     print(table(rows, args.warmup))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(rows, f, indent=2)
+    write_json(rows, args.json)
 
 
 if __name__ == "__main__":

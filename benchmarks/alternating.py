@@ -108,32 +108,54 @@ def table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def main(argv: list[str] | None = None) -> None:
+def settings_parser(description: str, json_help: str) -> argparse.ArgumentParser:
+    """The arguments of a benchmark of settings: the settings, ``--preset``, ``--seed`` and ``--json``."""
     parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     parser.add_argument("settings", nargs="+", help="'LABEL: KEY=VALUE ...' (at least one)")
     parser.add_argument("--preset", default="tiny")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", default=None, help=json_help)
+    return parser
+
+
+def parsed_settings(
+    parser: argparse.ArgumentParser, args: argparse.Namespace
+) -> list[tuple[str, dict[str, Any]]]:
+    """``args.settings`` parsed, or the parser's usage error naming the bad one."""
+    try:
+        return [parse_setting(text) for text in args.settings]
+    except ValueError as err:
+        parser.error(str(err))
+
+
+def print_header(preset: str) -> None:
+    import torch as th
+
+    print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {preset}, env {ENV_ID}")
+
+
+def write_json(rows: list[dict[str, Any]], path: str | None) -> None:
+    """The rows with their raw times, where ``--json`` asked for them."""
+    if path:
+        with open(path, "w", encoding="utf-8") as f:
+            json.dump(rows, f, indent=2)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = settings_parser(__doc__, "also write the per-update times to this file")
     parser.add_argument("--repeats", type=int, default=6, help="measured updates per setting")
     parser.add_argument("--warmup", type=int, default=2, help="updates per setting before measuring")
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fill", type=int, default=1024, help="random env steps in each buffer first")
-    parser.add_argument("--json", default=None, help="also write the per-update times to this file")
     args = parser.parse_args(argv)
     if args.repeats < 1 or args.warmup < 0:
         parser.error("--repeats must be >= 1 and --warmup >= 0")
-    try:
-        settings = [parse_setting(text) for text in args.settings]
-    except ValueError as err:
-        parser.error(str(err))
-    import torch as th
-
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {args.preset}, env {ENV_ID}")
+    settings = parsed_settings(parser, args)
+    print_header(args.preset)
     rows = measure(settings, args.preset, args.repeats, args.warmup, args.seed, args.fill)
     print(table(rows))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(rows, f, indent=2)
+    write_json(rows, args.json)
 
 
 if __name__ == "__main__":
