@@ -136,11 +136,11 @@ def print_header(preset: str) -> None:
     print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {preset}, env {ENV_ID}")
 
 
-def write_json(rows: list[dict[str, Any]], path: str | None) -> None:
-    """The rows with their raw times, where ``--json`` asked for them."""
+def write_json(result: Any, path: str | None) -> None:
+    """A benchmark's result with its raw times, where ``--json`` asked for it."""
     if path:
         with open(path, "w", encoding="utf-8") as f:
-            json.dump(rows, f, indent=2)
+            json.dump(result, f, indent=2)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -31,7 +31,6 @@ line): a part that already runs at that rate gets faster only with less arithmet
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -40,7 +39,7 @@ from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 # the sibling scripts: the model as alternating.py builds it, the GEMM rate as conv_layers.py measures it
-from alternating import build, one_update
+from alternating import build, one_update, write_json
 from conv_layers import gemm_gflops
 
 CONVOLUTIONS = "convolutions"
@@ -213,9 +212,7 @@ def main(argv: list[str] | None = None) -> None:
         f"{result['preset']}, {result['batch']} x {result['seq']}, settings {result['settings']}"
     )
     print(report(result))
-    if args.json:
-        with open(args.json, "w", encoding="utf-8") as f:
-            json.dump(result, f, indent=2)
+    write_json(result, args.json)
 
 
 if __name__ == "__main__":
