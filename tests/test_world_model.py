@@ -13,6 +13,7 @@ from sb3_raif.raif.world_model import (
     WorldModel,
     flatten_states,
     observation_shapes_from_space,
+    reconstruction_loss,
     sample_onehot,
 )
 
@@ -331,3 +332,41 @@ def test_obs_step_acting_contract():
     assert post2["deter"].shape == (n, PRESET.deter)
     assert not torch.allclose(post2["deter"], post["deter"])
     assert wm.feat_dim == wm.feat_size == PRESET.deter + PRESET.stoch * PRESET.classes
+
+
+# ------------------------------------------------------------------ decoder_stride (a speed option)
+@pytest.mark.parametrize("stride", [2, 4])
+def test_decoder_stride_reconstructs_every_kth_step_only(deterministic_latents, stride):
+    """With ``decoder_stride=k`` the decoder sees steps 0, k, 2k, ... of every sequence; the image
+    and vector losses are their averages over those rows, and the other terms are unchanged."""
+    shapes = observation_shapes_from_space(SPACES["MultiCamPolicy"])
+    length = 9
+    samples = make_samples(shapes, length=length)
+    full = WorldModel(shapes, A, PRESET)
+    strided = WorldModel(shapes, A, get_preset(PRESET, decoder_stride=stride))
+    strided.load_state_dict(full.state_dict())
+    seen = []
+    decode = strided.decoder.decode_images
+    strided.decoder.decode_images = lambda x: seen.append(x.shape[0]) or decode(x)
+    _, post, metrics = strided.loss(samples)
+    kept = list(range(0, length, stride))
+    assert seen == [B * len(kept)]
+    # the reference: the full model's reconstruction terms on the kept steps alone
+    _, images, vectors = full.encoder(full.preprocess(samples.obs), return_inputs=True)
+    images = images.unflatten(0, (B, length))[:, kept].flatten(0, 1)
+    feat = full.get_feat(post)[:, kept]
+    _, expected = reconstruction_loss(
+        full.decoder.decode_images, full.decoder.decode_vectors, feat, images, vectors[:, kept], PRESET, None
+    )
+    for term in ("image_loss", "vector_loss"):
+        assert metrics[f"world_model/{term}"] == pytest.approx(expected[term].item(), rel=1e-5)
+    reference = full.loss(samples)[2]
+    assert metrics["world_model/image_loss"] != pytest.approx(reference["world_model/image_loss"], rel=1e-5)
+    for key in ("world_model/kl", "world_model/reward_loss", "world_model/cont_loss"):
+        assert metrics[key] == pytest.approx(reference[key], rel=1e-6)
+
+
+@pytest.mark.parametrize("stride", [0, -1])
+def test_decoder_stride_must_be_positive(stride):
+    with pytest.raises(ValueError, match="decoder_stride must be >= 1"):
+        get_preset("tiny", decoder_stride=stride)

@@ -78,6 +78,10 @@ class Preset:
         authors' targets; the decoder works in ``[-1, 1]``, whose squared error is 4x as large and
         is divided by 4). ``4.0`` gives the squared error in ``[-1, 1]`` units.
     :param vector_loss_scale: scale of the symlog MSE of vector observations.
+    :param decoder_stride: the world model's decoder reconstructs every k-th step of each replayed
+        sequence (1, every step, as the paper's eq. 4 and the authors' code). Larger values are a
+        speed option that changes what is learnt: the image decoder is the largest conv stack of
+        the update (docs/speed.md has its cost and its effect on learning).
     :param reward_loss_scale: scale of the reward two-hot NLL.
     :param cont_loss_scale: scale of the continue BCE.
     :param reward_bins: two-hot bins of the reward head and the critic (255).
@@ -202,6 +206,7 @@ class Preset:
     kl_rep: float = 0.1
     image_loss_scale: float = 1.0
     vector_loss_scale: float = 1.0
+    decoder_stride: int = 1
     reward_loss_scale: float = 1.0
     cont_loss_scale: float = 1.0
     reward_bins: int = 255
@@ -299,7 +304,7 @@ class Preset:
         positive = (
             "deter", "stoch", "classes", "rssm_units", "cnn_depth", "cnn_min_res", "mlp_units",
             "head_units", "actor_units", "ig_units", "ig_members", "batch_size", "sequence_length",
-            "imagination_horizon", "reward_bins",
+            "imagination_horizon", "reward_bins", "decoder_stride",
         )  # fmt: skip
         for key in positive:
             if int(getattr(self, key)) < 1:
@@ -373,7 +378,8 @@ PRESET_GROUPS: dict[str, tuple[str, ...]] = {
     "batch": ("batch_size", "sequence_length", "imagination_horizon"),
     "world_model": (
         "unimix", "free_bits", "kl_dyn", "kl_rep", "image_loss_scale", "vector_loss_scale",
-        "reward_loss_scale", "cont_loss_scale", "reward_bins", "bins_low", "bins_high", "action_clip",
+        "decoder_stride", "reward_loss_scale", "cont_loss_scale", "reward_bins", "bins_low", "bins_high",
+        "action_clip",
     ),
     "behaviour": (
         "gamma", "gae_lambda", "g_reward", "g_similarity", "g_info_gain", "actor_dist", "actor_min_std",

@@ -32,6 +32,7 @@ from sb3_raif.raif.preference import cosine_to_target
 from sb3_raif.raif.world_model import (
     WorldModel,
     detach_states,
+    every_kth_step,
     flatten_states,
     observation_shapes_from_space,
     reconstruction_loss,
@@ -365,21 +366,13 @@ class RAIFPolicy(CompiledMethods, BasePolicy):
         ``preference_decoder_stride``-th step of each sequence."""
         assert self.preference_decoder is not None
         decoder = self.preference_decoder
-        images, vectors = inputs.get("images"), inputs.get("vectors")
-        stride = self.preference_decoder_stride
-        if stride > 1:
-            batch, steps = pref_feat.shape[:2]
-            pref_feat = pref_feat[:, ::stride]
-            if images is not None:  # (B*T, C, H, W), rows in (B, T) order
-                images = images.unflatten(0, (batch, steps))[:, ::stride].flatten(0, 1)
-            if vectors is not None:
-                vectors = vectors[:, ::stride]
+        steps = every_kth_step(
+            pref_feat, inputs.get("images"), inputs.get("vectors"), self.preference_decoder_stride
+        )
         loss, terms = reconstruction_loss(
             decoder.decode_images,
             decoder.decode_vectors,
-            pref_feat,
-            images,
-            vectors,
+            *steps,
             self.preset,
             self.world_model.conv_dtype,
         )

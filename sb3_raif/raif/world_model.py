@@ -735,7 +735,8 @@ class WorldModel(CompiledMethods, nn.Module):
         Per step: image MSE (summed over channels and pixels, in ``[0, 1]`` pixel units as the
         authors' loss, although the decoder predicts ``[-1, 1]`` images), vector
         symlog MSE (summed over dims), reward two-hot NLL, continue BCE, and the balanced KL;
-        each averaged over ``B x T`` and weighted by the preset's scales.
+        each averaged over ``B x T`` and weighted by the preset's scales (the image and vector
+        terms over the steps the decoder reconstructs: every ``preset.decoder_stride``-th).
 
         :param samples: batch from :class:`~sb3_raif.common.buffers.SequenceReplayBuffer`.
         :param state: RSSM state before the first row, or ``None`` (``is_first`` is 1 at ``t = 0``
@@ -767,7 +768,11 @@ class WorldModel(CompiledMethods, nn.Module):
         )
         feat = self.rssm.get_feat(post)  # (B, T, F)
         loss, terms = reconstruction_loss(
-            decode_images, self.decoder.decode_vectors, feat, images, vectors, p, self.conv_dtype
+            decode_images,
+            self.decoder.decode_vectors,
+            *every_kth_step(feat, images, vectors, p.decoder_stride),
+            p,
+            self.conv_dtype,
         )
         reward_loss = -self.reward_dist(feat).log_prob(samples.reward).mean()
         cont_loss = F.binary_cross_entropy_with_logits(self.cont_logits(feat), samples.cont.to(feat.dtype))
@@ -781,6 +786,21 @@ class WorldModel(CompiledMethods, nn.Module):
         terms["loss"] = loss
         metrics = tensors_to_floats({f"world_model/{k}": v for k, v in terms.items()})
         return loss, post, metrics
+
+
+def every_kth_step(
+    feat: torch.Tensor, images: torch.Tensor | None, vectors: torch.Tensor | None, stride: int
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+    """Steps ``0, k, 2k, ...`` of each sequence of the features ``(B, T, F)``, the image targets
+    ``(B*T, C, H, W)`` (rows in ``(B, T)`` order) and the vector targets ``(B, T, V)``."""
+    if stride == 1:
+        return feat, images, vectors
+    batch, steps = feat.shape[:2]
+    if images is not None:
+        images = images.unflatten(0, (batch, steps))[:, ::stride].flatten(0, 1)
+    if vectors is not None:
+        vectors = vectors[:, ::stride]
+    return feat[:, ::stride], images, vectors
 
 
 def reconstruction_loss(
