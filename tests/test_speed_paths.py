@@ -11,7 +11,11 @@ The test allows 2 % (5x the largest measured) and a gradient cosine of 0.95 (mea
 
 from __future__ import annotations
 
+import os
 import shutil
+import subprocess
+import sys
+import textwrap
 
 import numpy as np
 import pytest
@@ -196,6 +200,72 @@ def test_denormals_flush_inside_the_update_only():
     assert float(denormal * 1.0) > 0.0
     off = RAIF("MultiCamPolicy", ENV, preset="debug", seed=0, learning_starts=16, tune_cpu=False)
     assert not off.policy.flush_denormals
+
+
+def test_capped_cpu_capability_gets_its_own_inductor_cache(monkeypatch):
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.delenv("ATEN_CPU_CAPABILITY", raising=False)
+    assert performance.isolate_inductor_cache() is None  # no cap: Inductor's default folder
+    assert "TORCHINDUCTOR_CACHE_DIR" not in os.environ
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "AVX2")
+    folder = performance.isolate_inductor_cache()
+    assert folder == performance._default_inductor_cache_dir() + "_avx2"
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == folder
+    monkeypatch.setenv("TORCHINDUCTOR_CACHE_DIR", "/elsewhere")
+    assert performance.isolate_inductor_cache() is None  # a folder the user gave is kept
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"] == "/elsewhere"
+
+
+def test_compiling_policy_isolates_the_cache_under_a_cap(monkeypatch):
+    monkeypatch.delenv("TORCHINDUCTOR_CACHE_DIR", raising=False)
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")
+    kwargs = dict(preset="debug", seed=0, learning_starts=16, buffer_size=100)
+    RAIF("MultiCamPolicy", ENV, **kwargs)
+    assert "TORCHINDUCTOR_CACHE_DIR" not in os.environ  # nothing compiles: nothing changes
+    RAIF("MultiCamPolicy", ENV, compile_networks=True, **kwargs)
+    assert os.environ["TORCHINDUCTOR_CACHE_DIR"].endswith("_avx2")
+
+
+_CAPPED_THEN_NATIVE = textwrap.dedent(
+    """
+    import torch
+    from sb3_raif.common import performance
+
+    performance.isolate_inductor_cache()
+
+    @torch.compile
+    def centre(x):
+        return ((x - x.mean(-1, keepdim=True)) / 16.0).transpose(1, 2).contiguous()
+
+    x = torch.randn(64, 32, 32)
+    want = ((x - x.mean(-1, keepdim=True)) / 16.0).transpose(1, 2)
+    print(bool(torch.allclose(centre(x), want, atol=1e-5)))
+    """
+)
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not HAS_COMPILER, reason="torch.compile on CPU needs a C++ compiler")
+@pytest.mark.skipif(
+    th.backends.cpu.get_cpu_capability() not in ("AVX512", "AVX512_BF16", "AMX"),
+    reason="the cap changes the vector width only on a CPU with AVX-512",
+)
+def test_capped_and_native_compiles_do_not_share_graphs(tmp_path):
+    # The same graph compiled first under the AVX2 cap, then without it, in one temp folder:
+    # without the separate cache the second run got the first's 8-wide code built 16-wide (wrong).
+    env = {k: v for k, v in os.environ.items() if k not in ("TORCHINDUCTOR_CACHE_DIR", "ATEN_CPU_CAPABILITY")}
+    env["TMPDIR"] = str(tmp_path)
+    for extra in ({"ATEN_CPU_CAPABILITY": "avx2"}, {}):
+        done = subprocess.run(
+            [sys.executable, "-c", _CAPPED_THEN_NATIVE],
+            env={**env, **extra},
+            capture_output=True,
+            text=True,
+            timeout=600,
+            check=False,
+        )
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert done.stdout.strip().splitlines()[-1] == "True", (extra, done.stdout)
 
 
 def test_speed_settings_survive_save_and_load(tmp_path):

@@ -20,6 +20,9 @@ AVX-512/AMX CPU); ``docs/speed.md`` has the numbers. Only settings that paid are
   thread (150-230 ms), this draws them on all intra-op threads at once (2.2x faster on 2 cores).
   Drawing them on a background thread during the world-model step instead was tried and measured
   slower (4 %): the extra thread stalls the OpenMP threads of the convolutions.
+* :func:`isolate_inductor_cache`: not a speed setting but a guard for ``compile_networks`` under
+  ``ATEN_CPU_CAPABILITY`` (the cap that imitates an older CPU), whose graphs Inductor's on-disk
+  cache would otherwise hand to later runs without the cap.
 """
 
 from __future__ import annotations
@@ -28,9 +31,13 @@ import contextlib
 import ctypes
 import ctypes.util
 import functools
+import getpass
 import logging
 import math
+import os
+import re
 import sys
+import tempfile
 import threading
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
@@ -43,6 +50,7 @@ __all__ = [
     "autocast",
     "bf16_supported",
     "flush_denormals",
+    "isolate_inductor_cache",
     "randn",
     "resolve_precision",
     "tune_cpu",
@@ -126,6 +134,40 @@ def flush_denormals(enabled: bool = True) -> Iterator[None]:
         yield
     finally:
         torch.set_flush_denormal(False)
+
+
+def isolate_inductor_cache() -> str | None:
+    """Give ``torch.compile`` a cache folder of its own while ``ATEN_CPU_CAPABILITY`` caps the CPU.
+
+    Inductor's FX graph cache does not key its entries on that variable (torch 2.13): a graph
+    generated under ``ATEN_CPU_CAPABILITY=avx2`` (8-wide vector code) is served to a later run
+    without the cap on an AVX-512 CPU, which compiles the same source with AVX-512 flags (16-wide
+    vectors). Measured on an AVX-512 EPYC: a small compiled function then returned wrong values,
+    and the compiled R-AIF update overwrote its stack and died with a bus error
+    (``docs/speed.md``, "The ISA caps on an AVX-512 CPU"). So while the variable is set and
+    ``TORCHINDUCTOR_CACHE_DIR`` is not, the cache moves to Inductor's default folder with the
+    capability's name appended, and runs with and without the cap never share graphs. It must run
+    before the process's first compile; the policy calls it when ``compile_networks`` is set.
+
+    :return: the folder it chose, or ``None`` where it changed nothing (no cap set, or a cache
+        folder already given)
+    """
+    capability = os.environ.get("ATEN_CPU_CAPABILITY", "").strip().lower()
+    if not capability or os.environ.get("TORCHINDUCTOR_CACHE_DIR"):
+        return None
+    folder = f"{_default_inductor_cache_dir()}_{re.sub(r'[^a-z0-9]+', '_', capability)}"
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = folder
+    logger.info("ATEN_CPU_CAPABILITY=%s: torch.compile caches its graphs in %s", capability, folder)
+    return folder
+
+
+def _default_inductor_cache_dir() -> str:
+    """Inductor's own default cache folder (its helper where this torch has it)."""
+    try:
+        from torch._inductor.runtime.cache_dir_utils import default_cache_dir
+    except ImportError:  # pragma: no cover - older or newer torch without the helper
+        return os.path.join(tempfile.gettempdir(), f"torchinductor_{getpass.getuser()}")
+    return default_cache_dir()
 
 
 def bf16_supported(device: torch.device) -> bool:

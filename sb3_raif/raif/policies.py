@@ -25,7 +25,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 
 from sb3_raif.common.buffers import SequenceSamples
 from sb3_raif.common.networks import WEIGHT_INITS, CompiledMethods, MultiDecoder, init_trunc_normal_
-from sb3_raif.common.performance import flush_denormals, resolve_precision
+from sb3_raif.common.performance import flush_denormals, isolate_inductor_cache, resolve_precision
 from sb3_raif.common.presets import Preset, get_preset
 from sb3_raif.raif.behavior import Behavior, Critic
 from sb3_raif.raif.preference import cosine_to_target
@@ -174,6 +174,8 @@ class RAIFPolicy(CompiledMethods, BasePolicy):
         self.precision = precision
         self.fused_kernels = bool(fused_kernels)
         self.compile_networks = bool(compile_networks)
+        if self.compile_networks:
+            isolate_inductor_cache()  # before the first graph compiles
         #: run the update steps with denormals flushed to zero (set by ``RAIF(tune_cpu=True)`` on CPU)
         self.flush_denormals = False
         #: the non-finite terms that made the last update step skip its optimiser steps ([] if none)

@@ -108,7 +108,8 @@ class RAIF(OffPolicyAlgorithm):
         chunk kernels, recurrent scans (world model and CRSPP filtering, in blocks of 4 steps),
         preference rollout, imagination and behaviour losses: the fastest configuration. The first
         update compiles for minutes with an empty Inductor cache (docs/speed.md); needs a C++
-        compiler on CPU
+        compiler on CPU. Under ``ATEN_CPU_CAPABILITY`` (and no ``TORCHINDUCTOR_CACHE_DIR``) the
+        graphs go to a cache folder of their own (:func:`~sb3_raif.common.performance.isolate_inductor_cache`)
     :param tune_cpu: on CPU, settings that make the update faster (docs/speed.md): glibc ``malloc`` keeps
         freed memory for reuse (process-wide: the process keeps its peak memory) and denormal floats
         flush to zero during the update steps (see :mod:`sb3_raif.common.performance`)
