@@ -78,6 +78,20 @@ def test_fused_info_gain_matches_reference(layers, frozen_weights, compiled, mea
         assert th.allclose(ref, fast, rtol=0, atol=1e-10)
 
 
+def test_eager_tanh_identity_matches_tanh():
+    from sb3_raif.raif.info_gain import _tanh_
+
+    x = th.cat([th.linspace(-20, 20, 100_001), th.tensor([0.0, -0.0, 1e-30, -1e-30, 1e4, -1e4, 3e38])])
+    want = th.tanh(x)
+    got = x.clone()
+    assert _tanh_(got).data_ptr() == got.data_ptr()  # in place, as Tensor.tanh_
+    assert th.allclose(got, want, rtol=0.0, atol=3e-7)
+    assert got.abs().max() <= 1.0
+    assert th.isnan(_tanh_(th.tensor([float("nan")]))).all()
+    x64 = th.randn(1000, dtype=th.float64)
+    assert th.allclose(_tanh_(x64.clone()), th.tanh(x64), rtol=0.0, atol=1e-15)
+
+
 def test_info_gain_rejects_wrong_noise_shape():
     ens = InfoGainEnsemble(10, 1, 16, get_preset("debug"))
     with pytest.raises(ValueError, match="noise must have shape"):

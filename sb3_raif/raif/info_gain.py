@@ -173,6 +173,19 @@ def _head(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.baddbmm(b, x, w)
 
 
+def _tanh_(x: torch.Tensor) -> torch.Tensor:
+    """``tanh`` in place; eager on CPU as ``2 sigmoid(2x) - 1``, the same function.
+
+    ATen's float32 CPU ``tanh`` is several times slower than its ``sigmoid``, even with the four
+    passes below (docs/speed.md), and the IG's chunk kernels apply it to every member mean. The
+    identity's float32 result differs from ``tanh`` by a few 1e-7 at most (absolute), six orders
+    below the std floor. Inductor and CUDA keep ``tanh``.
+    """
+    if torch.compiler.is_compiling() or x.device.type != "cpu":
+        return x.tanh_()
+    return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
 def _chunk_samples(
     x: torch.Tensor,
     noise: torch.Tensor,
@@ -188,7 +201,7 @@ def _chunk_samples(
     std = _head(x, w_std, b_std).sigmoid_().mul_(hi - lo).add_(lo)
     mean = _head(x, w_mean, b_mean)
     if tanh_mean:
-        squashed = mean.tanh_()
+        squashed = _tanh_(mean)
         centred = torch.addcmul(squashed, std, noise)  # samples s_i
     else:
         squashed, centred = None, mean.addcmul_(std, noise)
