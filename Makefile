@@ -39,9 +39,12 @@ format: $(STAMP)
 docs: $(STAMP)
 	$(BIN)/sphinx-build -W --keep-going -q -b html docs docs/_build/html
 
+# On CPUs where MKL would run its generic kernels (AMD), the demo preloads the library that lets it
+# use the CPU's own (sb3_raif/mkl_preload.py); elsewhere that command prints nothing.
 demo: $(STAMP)
 	$(BIN)/python -m sb3_raif.envs.showcase --out demo_output/env_contact_sheet.png
-	$(BIN)/python -m sb3_raif.demo --out demo_output
+	shim="$$($(BIN)/python -m sb3_raif.mkl_preload --if-needed)"; \
+	LD_PRELOAD="$$shim$${LD_PRELOAD:+ $$LD_PRELOAD}" $(BIN)/python -m sb3_raif.demo --out demo_output
 
 bench: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m sb3_raif.envs.bench --all

@@ -133,7 +133,10 @@ def parsed_settings(
 def print_header(preset: str) -> None:
     import torch as th
 
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, preset {preset}, env {ENV_ID}")
+    from sb3_raif.common.mkl_vendor import describe_mkl
+
+    threads = th.get_num_threads()
+    print(f"torch {th.__version__}, {threads} threads, {describe_mkl()}, preset {preset}, env {ENV_ID}")
 
 
 def write_json(result: Any, path: str | None) -> None:

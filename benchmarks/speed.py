@@ -101,6 +101,7 @@ def measure(
 
     import sb3_raif  # noqa: F401
     from sb3_raif import RAIF
+    from sb3_raif.common.mkl_vendor import mkl_fast_kernels
 
     # --policy-kwargs as RAIF takes them: the preset fields in preset_kwargs, the rest in policy_kwargs
     kwargs = dict(CONFIGS[config], **(DREAMER if dreamer else {}), **split_arguments(policy_kwargs or {}))
@@ -139,6 +140,7 @@ def measure(
         "batch": b,
         "seq": t,
         "threads": th.get_num_threads(),
+        "mkl_fast_kernels": mkl_fast_kernels(),
         "env_id": env_id,
         "train_ratio": model.train_ratio,
         "env_ms": env_ms,
@@ -326,7 +328,10 @@ def main(argv: list[str] | None = None) -> None:
 
     agent = "R-AIF parts off (dreamer)" if args.dreamer else "R-AIF with all parts on"
     agent += f", policy_kwargs {policy_kwargs}" if policy_kwargs else ""
-    print(f"torch {th.__version__}, {th.get_num_threads()} threads, env {args.env}, {agent}")
+    from sb3_raif.common.mkl_vendor import describe_mkl
+
+    threads = th.get_num_threads()
+    print(f"torch {th.__version__}, {threads} threads, {describe_mkl()}, env {args.env}, {agent}")
     header = (
         "preset",
         "config",

@@ -142,9 +142,11 @@ def _report(out: Path, csv_path: Path, model) -> None:
     state = out / "raif_mountain_car.json"
     seconds = json.loads(state.read_text()).get("seconds") if state.exists() else None
     if seconds is not None:
+        info = machine()
+        mkl = ", MKL's generic kernels" if info["mkl_fast_kernels"] is False else ""
         print(
-            f"      training took {seconds / 60:.1f} minutes on {cpu_label(machine())} "
-            f"({compute_path(model)} path; docs/speed.md)"
+            f"      training took {seconds / 60:.1f} minutes on {cpu_label(info)} "
+            f"({compute_path(model)} path{mkl}; docs/speed.md)"
         )
     print(f"      learning curve: {plot_learning_curves(groups, out / 'learning_curve.png')}")
 

@@ -7,6 +7,7 @@ import torch
 import sb3_raif  # noqa: F401
 from sb3_raif import RAIF
 from sb3_raif.common import performance
+from sb3_raif.common.mkl_vendor import mkl_fast_kernels
 from sb3_raif.common.provenance import compute_path, cpu_label, cpu_model, machine
 
 ENV_ID = "sb3_raif/PixelMountainCar-v0"
@@ -18,6 +19,7 @@ def test_machine_names_the_cpu_and_its_bf16():
     assert info["cpu_bf16"] is performance._cpu_has_bf16()
     assert info["cpus"] >= 1
     assert info["cpu_isa"] == torch.backends.cpu.get_cpu_capability()
+    assert info["mkl_fast_kernels"] is mkl_fast_kernels()
     family, _, model = str(info["cpu_family_model"]).partition("/")  # on Linux
     assert family.isdigit() and model.isdigit()
 

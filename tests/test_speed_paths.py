@@ -79,7 +79,7 @@ def test_fused_info_gain_matches_reference(layers, frozen_weights, compiled, mea
 
 
 def test_eager_tanh_identity_matches_tanh():
-    from sb3_raif.raif.info_gain import _tanh_
+    from sb3_raif.raif.info_gain import _tanh_identity_ as _tanh_
 
     x = th.cat([th.linspace(-20, 20, 100_001), th.tensor([0.0, -0.0, 1e-30, -1e-30, 1e4, -1e4, 3e38])])
     want = th.tanh(x)
@@ -90,6 +90,19 @@ def test_eager_tanh_identity_matches_tanh():
     assert th.isnan(_tanh_(th.tensor([float("nan")]))).all()
     x64 = th.randn(1000, dtype=th.float64)
     assert th.allclose(_tanh_(x64.clone()), th.tanh(x64), rtol=0.0, atol=1e-15)
+
+
+@pytest.mark.parametrize("members", [2, 3, 4, 7])
+def test_unrolled_member_mean_matches_mean(members):
+    from sb3_raif.raif.info_gain import _member_mean
+
+    x = th.randn(members, 5, 33, dtype=th.float64)
+    before = x.clone()
+    got = _member_mean(x)
+    assert got.shape == (5, 33)
+    assert th.allclose(got, x.mean(0), rtol=0.0, atol=1e-15)
+    assert th.equal(x, before)  # the members are left as they were
+    assert th.allclose(_member_mean(x.float()), x.float().mean(0), rtol=0.0, atol=1e-6)
 
 
 def test_info_gain_rejects_wrong_noise_shape():

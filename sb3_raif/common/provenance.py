@@ -79,10 +79,12 @@ def cpu_label(info: dict[str, Any]) -> str:
 def machine() -> dict[str, object]:
     """The OS, the CPU's model, family and model numbers and the vector instructions ATen runs
     (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...), whether it runs bf16
-    natively (AVX512-BF16 or AMX: the update's bf16 path), the CPUs this process may use and the
-    accelerator torch sees."""
+    natively (AVX512-BF16 or AMX: the update's bf16 path), whether MKL runs its CPU-specific
+    kernels (:func:`~sb3_raif.common.mkl_vendor.mkl_fast_kernels`; ``None`` without MKL), the CPUs
+    this process may use and the accelerator torch sees."""
     import torch
 
+    from sb3_raif.common.mkl_vendor import mkl_fast_kernels
     from sb3_raif.common.performance import bf16_supported
 
     try:
@@ -97,6 +99,7 @@ def machine() -> dict[str, object]:
         "cpu_family_model": _cpu_family_model(),
         "cpu_isa": torch.backends.cpu.get_cpu_capability(),
         "cpu_bf16": bf16_supported(torch.device("cpu")),
+        "mkl_fast_kernels": mkl_fast_kernels(),
         "cpus": cpus,
         "gpu": gpu,
     }

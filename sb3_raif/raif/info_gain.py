@@ -40,6 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from sb3_raif.common import performance
+from sb3_raif.common.mkl_vendor import mkl_fast_kernels
 from sb3_raif.common.networks import trunc_normal_fan_avg_
 from sb3_raif.common.presets import Preset
 from sb3_raif.raif.world_model import tensors_to_floats
@@ -174,16 +175,35 @@ def _head(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 
 
 def _tanh_(x: torch.Tensor) -> torch.Tensor:
-    """``tanh`` in place; eager on CPU as ``2 sigmoid(2x) - 1``, the same function.
+    """``tanh`` in place; eager on CPU, where MKL runs its generic code, as ``2 sigmoid(2x) - 1``.
 
-    ATen's float32 CPU ``tanh`` is several times slower than its ``sigmoid``, even with the four
-    passes below (docs/speed.md), and the IG's chunk kernels apply it to every member mean. The
-    identity's float32 result differs from ``tanh`` by a few 1e-7 at most (absolute), six orders
-    below the std floor. Inductor and CUDA keep ``tanh``.
+    ATen hands a contiguous float ``tanh`` to MKL's vector math, which on an AMD CPU runs generic
+    code (:mod:`sb3_raif.common.mkl_vendor`): there ``tanh`` is several times slower than
+    ``sigmoid``, even with the four passes below, and the IG's chunk kernels apply it to every
+    member mean. With MKL's own kernels (Intel CPUs, or the preload library) ``tanh`` is the faster
+    one (docs/speed.md). The identity's float32 result differs from ``tanh`` by a few 1e-7 at most
+    (absolute), six orders below the std floor. Inductor and CUDA keep ``tanh``.
     """
-    if torch.compiler.is_compiling() or x.device.type != "cpu":
+    if torch.compiler.is_compiling() or x.device.type != "cpu" or mkl_fast_kernels() is not False:
         return x.tanh_()
+    return _tanh_identity_(x)
+
+
+def _tanh_identity_(x: torch.Tensor) -> torch.Tensor:
+    """``tanh(x) = 2 sigmoid(2x) - 1`` in place (four passes)."""
     return x.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+
+
+def _member_mean(x: torch.Tensor) -> torch.Tensor:
+    """``x.mean(0)`` of the ``(N, m, D)`` member outputs as unrolled adds (``(m, D)``).
+
+    ATen's reduction over the outer dimension of a chunk took several times as long as the N - 1
+    adds (docs/speed.md); under ``torch.compile`` both become the same fused loop.
+    """
+    total = x[0] + x[1]
+    for i in range(2, x.shape[0]):
+        total.add_(x[i])
+    return total.div_(x.shape[0])
 
 
 def _chunk_samples(
@@ -205,7 +225,7 @@ def _chunk_samples(
         centred = torch.addcmul(squashed, std, noise)  # samples s_i
     else:
         squashed, centred = None, mean.addcmul_(std, noise)
-    centred.sub_(centred.mean(0, keepdim=True))
+    centred.sub_(_member_mean(centred))
     var = centred[0].square()
     for i in range(1, n):  # unrolled member reduction (as in _InfoGainPerDim)
         var.addcmul_(centred[i], centred[i])

@@ -29,6 +29,7 @@ from stable_baselines3.common.vec_env import VecTransposeImage
 from sb3_raif.common.atomic import atomic_path, check_model_zip
 from sb3_raif.common.buffers import SequenceReplayBuffer
 from sb3_raif.common.dual_buffer import RAIF_EXTRA_KEYS, DualSequenceReplayBuffer
+from sb3_raif.common.mkl_vendor import warn_if_mkl_generic
 from sb3_raif.common.performance import resolve_precision, tune_cpu
 from sb3_raif.common.presets import Preset, get_preset, preset_fields_by_group
 from sb3_raif.raif import visualization
@@ -415,6 +416,8 @@ class RAIF(OffPolicyAlgorithm):
         tune = getattr(self, "tune_cpu", True) and self.device.type == "cpu"
         if tune:
             tune_cpu()
+        if self.device.type == "cpu":
+            warn_if_mkl_generic()
         if self.use_positive_buffer and not issubclass(self.replay_buffer_class, DualSequenceReplayBuffer):
             raise ValueError(
                 "use_positive_buffer=True needs a DualSequenceReplayBuffer (or subclass) as "
