@@ -197,8 +197,9 @@ def _tanh_identity_(x: torch.Tensor) -> torch.Tensor:
 def _member_mean(x: torch.Tensor) -> torch.Tensor:
     """``x.mean(0)`` of the ``(N, m, D)`` member outputs as unrolled adds (``(m, D)``).
 
-    ATen's reduction over the outer dimension of a chunk took several times as long as the N - 1
-    adds (docs/speed.md); under ``torch.compile`` both become the same fused loop.
+    ATen's reduction over the outer dimension (which zero-fills its output first) took about
+    0.3 ms a chunk; with the adds eq. 13 takes 0.96-0.98 of its time (docs/speed.md). Under
+    ``torch.compile`` both become the same fused loop.
     """
     total = x[0] + x[1]
     for i in range(2, x.shape[0]):
