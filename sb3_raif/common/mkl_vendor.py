@@ -127,10 +127,11 @@ def build_mkl_shim(compiler: str | None = None) -> Path:
     if path.is_file():
         return path
     candidates = [compiler] if compiler else [os.environ.get("CC"), "cc", "gcc", "clang"]
-    cc = next((shutil.which(c) for c in candidates if c and shutil.which(c)), None)
+    names = [c for c in candidates if c]
+    cc = next((shutil.which(c) for c in names if shutil.which(c)), None)
     if cc is None:
         raise RuntimeError(
-            "building the MKL preload library needs a C compiler (looked for $CC, cc, gcc, clang)"
+            f"building the MKL preload library needs a C compiler (looked for {', '.join(names)})"
         )
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
