@@ -30,9 +30,10 @@ import os
 import shutil
 import subprocess
 import sys
-import tempfile
 import warnings
 from pathlib import Path
+
+from sb3_raif.common.atomic import atomic_path
 
 __all__ = ["build_mkl_shim", "describe_mkl", "mkl_fast_kernels", "mkl_shim_path", "warn_if_mkl_generic"]
 
@@ -117,8 +118,9 @@ def mkl_shim_path() -> Path:
 def build_mkl_shim(compiler: str | None = None) -> Path:
     """Build the preload library once (a C compiler is needed) and return its path.
 
-    The library is written to a temporary file and renamed into place, so concurrent builds and an
-    interrupted one never leave a broken file behind.
+    The compiler reads the source from stdin and writes through
+    :func:`~sb3_raif.common.atomic.atomic_path`, so concurrent builds and an interrupted one never
+    leave a broken file behind.
 
     :param compiler: the C compiler; default ``$CC``, else ``cc``, ``gcc`` or ``clang``.
     :raises RuntimeError: when no C compiler is found or the build fails.
@@ -133,15 +135,13 @@ def build_mkl_shim(compiler: str | None = None) -> Path:
         raise RuntimeError(
             f"building the MKL preload library needs a C compiler (looked for {', '.join(names)})"
         )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=path.parent) as tmp:
-        src = Path(tmp) / "shim.c"
-        src.write_text(_SOURCE)
-        out = Path(tmp) / path.name
+    with atomic_path(path) as tmp:
         result = subprocess.run(
-            [cc, "-shared", "-fPIC", "-O2", "-o", str(out), str(src)], capture_output=True, text=True
+            [cc, "-x", "c", "-", "-shared", "-fPIC", "-O2", "-o", str(tmp)],
+            input=_SOURCE,
+            capture_output=True,
+            text=True,
         )
         if result.returncode != 0:
             raise RuntimeError(f"building the MKL preload library failed ({cc}):\n{result.stderr.strip()}")
-        os.replace(out, path)
     return path
